@@ -1,0 +1,326 @@
+"""The DTQN subgoal scorer (SPEC section 3), shared by the actors and the learner.
+
+One candidate's input is its history X = [f_{t-k+1}^chosen, ..., f_{t-1}^chosen, f_t^i] of raw 16-D features
+(SPEC section 2); Q(h_t, g_t^i) is the network's output at the last position. Layout of a batch:
+
+- ``obs`` (B, C, k, F) float32 raw features,
+- ``obs_mask`` (B, C) bool/uint8, 1 = valid candidate,
+- ``pad_mask`` (B, k) bool/uint8, 1 = real position, 0 = zero padding at episode start. Padding sits at the
+  *front*: the last position is the candidate itself and is never padding.
+
+Design choices (the SPEC leaves them open):
+
+- Fixed feature normalization ``(f - offset) / scale`` whose constants are registered buffers, so they travel
+  in every state dict and actors and learner can never normalize differently (no running statistics).
+- Pre-norm transformer blocks (LayerNorm before attention and before the feed-forward block, a final
+  LayerNorm before the head): the residual stream stays an identity path, which trains stably with the
+  large, drifting regression targets of Q-learning and needs no learning-rate warm-up.
+- Attention mask = causal AND (key is real OR key is the query itself). Real positions never attend to
+  padding, so padded features cannot change Q; a padded position attends only to itself, so no softmax row
+  is ever empty (no NaN).
+- The last block computes its query only at the last position (the only output Q needs): keys and values
+  still cover every position, so the result equals the full computation at a fraction of the cost.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from common.config import ModelConfig
+
+FEATURE_NAMES: tuple[str, ...] = (
+    "x", "y", "vx", "vy", "gx-x", "gy-y", "d_goal",
+    "cx", "cy", "cx-x", "cy-y", "d_cand",
+    "n_enemy", "d_min_enemy", "n_vis", "seen",
+)  # fmt: skip
+"""The 16 per-candidate features, in the SPEC's order."""
+
+# Workspace [-5, 15]^2 (centre 5, half-width 10), speeds <= 1 m/s, displacements within +-20 m, distances
+# <= ~28 m, enemy counts <= ~10: each normalized feature then lies roughly in [-2, 3].
+_NORMALIZATION: dict[str, tuple[float, float]] = {
+    "x": (5.0, 10.0), "y": (5.0, 10.0), "vx": (0.0, 1.0), "vy": (0.0, 1.0),
+    "gx-x": (0.0, 10.0), "gy-y": (0.0, 10.0), "d_goal": (0.0, 10.0),
+    "cx": (5.0, 10.0), "cy": (5.0, 10.0), "cx-x": (0.0, 10.0), "cy-y": (0.0, 10.0), "d_cand": (0.0, 10.0),
+    "n_enemy": (0.0, 5.0), "d_min_enemy": (0.0, 10.0), "n_vis": (0.0, 5.0), "seen": (0.0, 1.0),
+}  # fmt: skip
+DEFAULT_FEATURE_OFFSETS: tuple[float, ...] = tuple(_NORMALIZATION[n][0] for n in FEATURE_NAMES)
+"""Subtracted from each raw feature before scaling (the workspace centre for absolute positions)."""
+DEFAULT_FEATURE_SCALES: tuple[float, ...] = tuple(_NORMALIZATION[n][1] for n in FEATURE_NAMES)
+"""Fixed per-feature divisors applied after the offset."""
+
+MODEL_ARCH = "dtqn-prenorm-v1"
+"""Architecture tag carried by ``model_to_dict``; bumped whenever the parameter layout changes."""
+
+
+class _CausalBlock(nn.Module):
+    """Pre-norm block: x + Attn(LN(x)), then x + FFN(LN(x)), with fused QKV and torch's SDPA kernel."""
+
+    def __init__(self, d_model: int, n_heads: int, dim_feedforward: int, dropout: float) -> None:
+        super().__init__()
+        self.n_heads = n_heads
+        self.dropout = dropout
+        self.norm_attn = nn.LayerNorm(d_model)
+        self.qkv = nn.Linear(d_model, 3 * d_model)
+        self.out = nn.Linear(d_model, d_model)
+        self.norm_ff = nn.LayerNorm(d_model)
+        self.ff_in = nn.Linear(d_model, dim_feedforward)
+        self.ff_out = nn.Linear(dim_feedforward, d_model)
+
+    def forward(self, x: torch.Tensor, attn_mask: torch.Tensor, last_only: bool) -> torch.Tensor:
+        """x (N, k, d), attn_mask (N, 1, k, k) bool (True = may attend); last_only keeps only position k-1."""
+        n, k, d = x.shape
+        qkv = self.qkv(self.norm_attn(x)).view(n, k, 3, self.n_heads, d // self.n_heads)
+        q, key, value = qkv.unbind(2)  # each (N, k, H, d_head)
+        if last_only:
+            q, attn_mask, x = q[:, -1:], attn_mask[:, -1:], x[:, -1:]
+        scores = (q[:, :, None] * key[:, None]).sum(-1) * (q.shape[-1] ** -0.5)  # (N, kq, k, H)
+        weights = scores.masked_fill(~attn_mask[..., None], float("-inf")).softmax(2)
+        a = (weights[..., None] * value[:, None]).sum(2)  # (N, kq, H, d_head)
+        p = self.dropout if self.training else 0.0
+        x = x + F.dropout(self.out(a.reshape(n, -1, d)), p, self.training)
+        h = F.dropout(F.relu(self.ff_in(self.norm_ff(x))), p, self.training)
+        return x + F.dropout(self.ff_out(h), p, self.training)
+
+
+class DTQN(nn.Module):
+    """Deep Transformer Q-Network: per-candidate history (k, 16) -> one Q value, read at the last position."""
+
+    def __init__(
+        self,
+        cfg: ModelConfig | None = None,
+        feature_offsets: tuple[float, ...] = DEFAULT_FEATURE_OFFSETS,
+        feature_scales: tuple[float, ...] = DEFAULT_FEATURE_SCALES,
+    ) -> None:
+        super().__init__()
+        self.cfg = cfg = cfg if cfg is not None else ModelConfig()
+        _validate_config(cfg)
+        if len(feature_offsets) != cfg.n_features or len(feature_scales) != cfg.n_features:
+            raise ValueError(f"feature offsets and scales need {cfg.n_features} entries each")
+        if not all(math.isfinite(s) and s > 0 for s in feature_scales):
+            raise ValueError(f"feature scales must be finite and positive, got {feature_scales}")
+        self.register_buffer("feature_offset", torch.tensor(feature_offsets, dtype=torch.float32))
+        self.register_buffer("feature_scale", torch.tensor(feature_scales, dtype=torch.float32))
+        k = cfg.history
+        self.register_buffer("causal", torch.ones(k, k, dtype=torch.bool).tril(), persistent=False)
+        self.register_buffer("diagonal", torch.eye(k, dtype=torch.bool), persistent=False)
+        self.embed = nn.Linear(cfg.n_features, cfg.d_model)
+        self.position = nn.Parameter(torch.empty(k, cfg.d_model).normal_(std=0.02))
+        self.blocks = nn.ModuleList(
+            _CausalBlock(cfg.d_model, cfg.n_heads, cfg.dim_feedforward, cfg.dropout) for _ in range(cfg.n_layers)
+        )
+        self.norm = nn.LayerNorm(cfg.d_model)
+        self.head = nn.Linear(cfg.d_model, 1)
+
+    def forward(self, obs: torch.Tensor, pad_mask: torch.Tensor) -> torch.Tensor:
+        """Q values (B, C) of every candidate; obs (B, C, k, F) raw features, pad_mask (B, k)."""
+        return self._run(obs, pad_mask, last_only=True)[..., 0]
+
+    def q_per_position(self, obs: torch.Tensor, pad_mask: torch.Tensor) -> torch.Tensor:
+        """The head's output at every position (B, C, k); ``forward`` is its last column.
+
+        Position j depends only on positions <= j (causal), which is what tests and diagnostics inspect.
+        """
+        return self._run(obs, pad_mask, last_only=False)
+
+    def _run(self, obs: torch.Tensor, pad_mask: torch.Tensor, last_only: bool) -> torch.Tensor:
+        b, c, k, f = self._check_shapes(obs, pad_mask)
+        x = self.embed(((obs.reshape(b * c, k, f) - self.feature_offset) / self.feature_scale)) + self.position
+        # (B, 1, k, k) -> one mask row per candidate sequence, shared by every head.
+        real = pad_mask.to(torch.bool)
+        allowed = self.causal & (real[:, None, :] | self.diagonal)
+        mask = allowed[:, None].expand(b, c, k, k).reshape(b * c, k, k)
+        last = len(self.blocks) - 1
+        for i, block in enumerate(self.blocks):
+            x = block(x, mask, last_only=last_only and i == last)
+        return self.head(self.norm(x)).view(b, c, -1)
+
+    def _check_shapes(self, obs: torch.Tensor, pad_mask: torch.Tensor) -> tuple[int, int, int, int]:
+        if obs.dim() != 4:
+            raise ValueError(f"obs must be (B, C, k, F), got shape {tuple(obs.shape)}")
+        b, c, k, f = obs.shape
+        if k != self.cfg.history or f != self.cfg.n_features:
+            raise ValueError(
+                f"obs has k={k}, F={f} but the model was built for k={self.cfg.history}, F={self.cfg.n_features}"
+            )
+        if tuple(pad_mask.shape) != (b, k):
+            raise ValueError(f"pad_mask must be (B, k) = ({b}, {k}), got {tuple(pad_mask.shape)}")
+        return b, c, k, f
+
+
+def masked_argmax(q: torch.Tensor | np.ndarray, mask: torch.Tensor | np.ndarray) -> torch.Tensor:
+    """Index of the largest Q among valid candidates along the last axis (LongTensor of q's leading shape).
+
+    Raises ValueError when a row has no valid candidate (there is nothing to choose).
+    """
+    q = torch.as_tensor(q)
+    valid = torch.as_tensor(mask).to(torch.bool)
+    if q.shape != valid.shape:
+        raise ValueError(f"q {tuple(q.shape)} and mask {tuple(valid.shape)} must have the same shape")
+    if not bool(valid.any(-1).all()):
+        raise ValueError("masked_argmax: a row has no valid candidate")
+    return q.masked_fill(~valid, float("-inf")).argmax(-1)
+
+
+def select_subgoal(q: np.ndarray, mask: np.ndarray, prev: int | None, hysteresis: float = 0.15) -> int:
+    """Act-time choice: masked argmax after adding ``hysteresis`` to the previous subgoal if it is still valid.
+
+    An exact tie with the previous subgoal keeps it (commitment is the point of the bonus). Raises
+    ValueError when no candidate is valid, when a valid candidate's Q is not finite, or on bad shapes.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    valid = np.asarray(mask).astype(bool)
+    if q.ndim != 1 or valid.shape != q.shape:
+        raise ValueError(f"q and mask must both be (C,), got {q.shape} and {valid.shape}")
+    if not valid.any():
+        raise ValueError("select_subgoal: no valid candidate")
+    if not np.isfinite(q[valid]).all():
+        raise ValueError(f"select_subgoal: non-finite Q for a valid candidate: {q[valid]}")
+    scores = np.where(valid, q, -np.inf)
+    if prev is not None:
+        if not 0 <= prev < q.shape[0]:
+            raise ValueError(f"select_subgoal: previous subgoal {prev} is not a candidate index (C={q.shape[0]})")
+        if valid[prev]:
+            scores[prev] += hysteresis
+            if scores[prev] >= scores.max():
+                return int(prev)
+    return int(np.argmax(scores))
+
+
+def double_dqn_target(
+    next_q_online: torch.Tensor,
+    next_q_target: torch.Tensor,
+    next_mask: torch.Tensor,
+    reward: torch.Tensor,
+    discount: torch.Tensor,
+    terminal: torch.Tensor,
+) -> torch.Tensor:
+    """y = R + gamma^tau (1 - terminal) Q_target(h', argmax_{valid i} Q_online(h', i)), shape (B,).
+
+    A truncated transition is not terminal and bootstraps. A non-terminal next state without any valid
+    candidate has nothing to bootstrap from; its bootstrap is 0 (the wire validator rejects such input, so
+    this only keeps a malformed batch from producing NaN or inf).
+    """
+    valid = next_mask.to(torch.bool)
+    best = next_q_online.masked_fill(~valid, float("-inf")).argmax(-1, keepdim=True)
+    value = next_q_target.gather(-1, best).squeeze(-1)
+    bootstrap = valid.any(-1) & ~terminal.to(torch.bool)
+    return reward + discount * torch.where(bootstrap, value, torch.zeros_like(value))
+
+
+_BATCH_KEYS = (
+    "obs", "obs_mask", "pad_mask", "action", "reward", "discount",
+    "next_obs", "next_obs_mask", "next_pad_mask", "terminal",
+)  # fmt: skip
+
+
+def batch_to_tensors(batch: Mapping[str, np.ndarray | torch.Tensor], cfg: ModelConfig) -> dict[str, torch.Tensor]:
+    """Check a transition batch (wire layout, SPEC section 4) and view it as tensors (no copy for float32).
+
+    Masks and ``terminal`` become bool, ``action`` int64, floats float32. Unneeded keys (``truncated``,
+    ``priority``, ...) are ignored: truncation only means "not terminal", which is already what bootstraps.
+    Raises ValueError naming the first key that is missing or has the wrong shape.
+    """
+    missing = [key for key in _BATCH_KEYS if key not in batch]
+    if missing:
+        raise ValueError(f"transition batch lacks {missing}")
+    t = {key: torch.as_tensor(batch[key]) for key in _BATCH_KEYS}
+    b = t["action"].shape[0] if t["action"].dim() == 1 else -1
+    c, k, f = t["obs"].shape[1:] if t["obs"].dim() == 4 else (-1, -1, -1)
+    expected = {
+        "obs": (b, c, k, f), "next_obs": (b, c, k, f), "obs_mask": (b, c), "next_obs_mask": (b, c),
+        "pad_mask": (b, k), "next_pad_mask": (b, k), "action": (b,), "reward": (b,), "discount": (b,),
+        "terminal": (b,),
+    }  # fmt: skip
+    for key, shape in expected.items():
+        if b < 0 or c < 0 or tuple(t[key].shape) != shape:
+            raise ValueError(f"transition batch: {key} has shape {tuple(t[key].shape)}, expected {shape}")
+    if k != cfg.history or f != cfg.n_features:
+        raise ValueError(f"transition batch has k={k}, F={f}; the model expects k={cfg.history}, F={cfg.n_features}")
+    action = t["action"].to(torch.int64)
+    if b and not bool(((action >= 0) & (action < c)).all()):
+        raise ValueError(f"transition batch: action outside [0, {c})")
+    out = {key: t[key].to(torch.float32) for key in ("obs", "next_obs", "reward", "discount")}
+    out.update({key: t[key].to(torch.bool) for key in ("obs_mask", "next_obs_mask", "pad_mask", "next_pad_mask")})
+    out["terminal"] = t["terminal"].to(torch.bool)
+    out["action"] = action
+    return out
+
+
+@torch.no_grad()
+def td_error_for_priorities(
+    online: DTQN, batch: Mapping[str, np.ndarray | torch.Tensor], target: DTQN | None = None
+) -> np.ndarray:
+    """|y - Q_online(h, a)| per transition (B,) float32, the Ape-X initial priority an actor computes.
+
+    Same target formula as the learner; with no target network at hand the online net plays both roles.
+    Runs in eval mode (no dropout) and restores the nets' previous mode.
+    """
+    t = batch_to_tensors(batch, online.cfg)
+    target = online if target is None else target
+    modes = (online.training, target.training)
+    online.eval()
+    target.eval()
+    try:
+        b = t["action"].shape[0]
+        q_all = online(torch.cat([t["obs"], t["next_obs"]]), torch.cat([t["pad_mask"], t["next_pad_mask"]]))
+        next_q_target = q_all[b:] if target is online else target(t["next_obs"], t["next_pad_mask"])
+        y = double_dqn_target(q_all[b:], next_q_target, t["next_obs_mask"], t["reward"], t["discount"], t["terminal"])
+        q = q_all[:b].gather(1, t["action"][:, None]).squeeze(1)
+    finally:
+        online.train(modes[0])
+        target.train(modes[1])
+    return (y - q).abs().numpy().astype(np.float32, copy=False)
+
+
+def model_to_dict(cfg: ModelConfig) -> dict[str, Any]:
+    """The hyperparameters a weights message or checkpoint carries, so a receiver rebuilds the same net."""
+    return {"arch": MODEL_ARCH, **dataclasses.asdict(cfg)}
+
+
+def model_from_dict(d: Mapping[str, Any], expect: ModelConfig | None = None) -> ModelConfig:
+    """Inverse of ``model_to_dict``. Raises ValueError on another architecture, missing or unknown fields,
+    wrong types, or (when ``expect`` is given) any field that differs from the receiver's own config."""
+    if not isinstance(d, Mapping):
+        raise ValueError(f"model description must be a map, got {type(d).__name__}")
+    if d.get("arch") != MODEL_ARCH:
+        raise ValueError(f"model architecture {d.get('arch')!r} is not this code's {MODEL_ARCH!r}")
+    fields = {f.name: f for f in dataclasses.fields(ModelConfig)}
+    given = {key: value for key, value in d.items() if key != "arch"}
+    missing = sorted(set(fields) - set(given))
+    unknown = sorted(set(given) - set(fields))
+    if missing or unknown:
+        raise ValueError(f"model description: missing fields {missing}, unknown fields {unknown}")
+    defaults = ModelConfig()
+    for name, value in given.items():
+        kind = type(getattr(defaults, name))
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) if kind is float else type(value) is kind
+        if not ok:
+            raise ValueError(f"model description: {name} = {value!r} is not a {kind.__name__}")
+    cfg = ModelConfig(**{**given, "dropout": float(given["dropout"])})
+    _validate_config(cfg)
+    if expect is not None:
+        diff = {
+            f"{name}: received {getattr(cfg, name)!r}, expected {getattr(expect, name)!r}"
+            for name in fields
+            if getattr(cfg, name) != getattr(expect, name)
+        }
+        if diff:
+            raise ValueError("model description does not match this process's model: " + "; ".join(sorted(diff)))
+    return cfg
+
+
+def _validate_config(cfg: ModelConfig) -> None:
+    if min(cfg.n_features, cfg.history, cfg.d_model, cfg.n_layers, cfg.n_heads, cfg.dim_feedforward) < 1:
+        raise ValueError(f"model sizes must be positive: {cfg}")
+    if cfg.d_model % cfg.n_heads:
+        raise ValueError(f"d_model ({cfg.d_model}) must be divisible by n_heads ({cfg.n_heads})")
+    if not 0.0 <= cfg.dropout < 1.0:
+        raise ValueError(f"dropout must be in [0, 1), got {cfg.dropout}")

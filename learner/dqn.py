@@ -1,0 +1,129 @@
+"""Double-DQN update of the DTQN (SPEC section 3).
+
+Target y = R + gamma^tau (1 - terminal) Q_target(h', argmax_{valid i} Q_online(h', i)), recomputed at every
+update from the stored next-state candidates (``common.model.double_dqn_target``, the same function actors
+use for initial priorities). The loss is importance-weighted: mean_b w_b l(y_b - Q_b), with
+l(d) = d^2 / 2 (the paper's MSE) or the Huber loss (equal to d^2 / 2 for |d| <= delta). The weights come
+from the replay already normalized (by their maximum, as in PER); they are used as given.
+
+Threading is the learner's business: nothing here calls ``torch.set_num_threads``.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from common.config import DQNConfig
+from common.model import DTQN, batch_to_tensors, double_dqn_target, model_from_dict, model_to_dict
+
+
+@dataclasses.dataclass(frozen=True)
+class UpdateResult:
+    """What one update reports back to the learner loop and the replay."""
+
+    td_errors: np.ndarray
+    """|y - Q(h, a)| per sampled transition (B,) float32, before the step: the new priorities."""
+    loss: float
+    """The importance-weighted loss that was minimized."""
+    mean_q: float
+    """Mean Q(h, a) over the batch, before the step."""
+    grad_norm: float
+    """Global gradient norm before clipping."""
+
+
+class DoubleDQN:
+    """Online DTQN, its target copy, Adam, and the update counter that schedules target refreshes."""
+
+    def __init__(self, online: DTQN, cfg: DQNConfig | None = None) -> None:
+        self.cfg = cfg = cfg if cfg is not None else DQNConfig()
+        if cfg.loss not in ("mse", "huber"):
+            raise ValueError(f"DQNConfig.loss must be 'mse' or 'huber', got {cfg.loss!r}")
+        if cfg.target_update not in ("hard", "polyak"):
+            raise ValueError(f"DQNConfig.target_update must be 'hard' or 'polyak', got {cfg.target_update!r}")
+        if cfg.target_update == "hard" and cfg.target_period < 1:
+            raise ValueError(f"DQNConfig.target_period must be >= 1, got {cfg.target_period}")
+        if cfg.target_update == "polyak" and not 0.0 < cfg.polyak_tau <= 1.0:
+            raise ValueError(f"DQNConfig.polyak_tau must be in (0, 1], got {cfg.polyak_tau}")
+        if cfg.lr <= 0 or cfg.huber_delta <= 0:
+            raise ValueError(f"DQNConfig.lr and huber_delta must be positive, got {cfg.lr}, {cfg.huber_delta}")
+        self.online = online.train()
+        self.target = copy.deepcopy(online).eval().requires_grad_(False)
+        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=cfg.lr)
+        self.updates = 0
+        """Optimizer steps taken so far (restored by ``load_state_dict``)."""
+
+    def update(self, batch: Mapping[str, np.ndarray | torch.Tensor], weights: np.ndarray | torch.Tensor) -> UpdateResult:
+        """One gradient step on a sampled batch (wire layout, SPEC section 4) with IS weights (B,)."""
+        t = batch_to_tensors(batch, self.online.cfg)
+        b = t["action"].shape[0]
+        w = torch.as_tensor(weights, dtype=torch.float32)
+        if tuple(w.shape) != (b,) or not bool(torch.isfinite(w).all()) or bool((w < 0).any()):
+            raise ValueError(f"weights must be (B,) = ({b},), finite and non-negative; got shape {tuple(w.shape)}")
+
+        # Current and next histories in one online pass: one set of kernel launches for 2B sequences.
+        q_all = self.online(torch.cat([t["obs"], t["next_obs"]]), torch.cat([t["pad_mask"], t["next_pad_mask"]]))
+        q = q_all[:b].gather(1, t["action"][:, None]).squeeze(1)
+        with torch.no_grad():
+            next_q_target = self.target(t["next_obs"], t["next_pad_mask"])
+            y = double_dqn_target(
+                q_all[b:].detach(), next_q_target, t["next_obs_mask"], t["reward"], t["discount"], t["terminal"]
+            )
+        td = y - q
+        if self.cfg.loss == "mse":
+            per_sample = 0.5 * td.square()
+        else:
+            per_sample = F.huber_loss(q, y, reduction="none", delta=self.cfg.huber_delta)
+        loss = (w * per_sample).mean()
+
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        max_norm = self.cfg.grad_clip if self.cfg.grad_clip > 0 else float("inf")
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.online.parameters(), max_norm, foreach=True)
+        self.optimizer.step()
+        self.updates += 1
+        self._refresh_target()
+        return UpdateResult(
+            td_errors=td.detach().abs().numpy().astype(np.float32, copy=False),
+            loss=float(loss.detach()),
+            mean_q=float(q.detach().mean()) if b else 0.0,
+            grad_norm=float(grad_norm),
+        )
+
+    @torch.no_grad()
+    def sync_target(self) -> None:
+        """Copy the online weights into the target network (a hard update)."""
+        self.target.load_state_dict(self.online.state_dict())
+
+    @torch.no_grad()
+    def _refresh_target(self) -> None:
+        if self.cfg.target_update == "hard":
+            if self.updates % self.cfg.target_period == 0:
+                self.sync_target()
+            return
+        target = list(self.target.parameters())
+        torch._foreach_lerp_(target, list(self.online.parameters()), self.cfg.polyak_tau)
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume: online and target weights, Adam state, update counter, model config."""
+        return {
+            "model": model_to_dict(self.online.cfg),
+            "online": self.online.state_dict(),
+            "target": self.target.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "updates": self.updates,
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore from ``state_dict()``; raises ValueError if it was made for a differently shaped model."""
+        model_from_dict(state["model"], expect=self.online.cfg)
+        self.online.load_state_dict(state["online"])
+        self.target.load_state_dict(state["target"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.updates = int(state["updates"])
