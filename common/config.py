@@ -238,6 +238,63 @@ class ReplayConfig:
     """Allowed relative deviation from samples_per_insert before updates (or inserts) wait."""
 
 
+@dataclasses.dataclass
+class EnvConfig:
+    """Everything that defines a HavenNav environment (evaluation defaults: 6 obstacles, 5 enemies)."""
+
+    world: WorldConfig = dataclasses.field(default_factory=WorldConfig)
+    candidates: CandidateConfig = dataclasses.field(default_factory=CandidateConfig)
+    reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
+    controller: ControllerConfig = dataclasses.field(default_factory=ControllerConfig)
+
+
+@dataclasses.dataclass
+class ActorConfig:
+    """`python -m actors`: a learned policy without --checkpoint trains (N actors connect to the learner);
+    anything else runs --episodes locally on evaluation maps and prints the metrics."""
+
+    policy: str = "haven"
+    """Method: haven, pf-fov, vfh, dwa, greedy, mppi (see actors/policies)."""
+    checkpoint: str = ""
+    """Trained weights (a learner checkpoint or weights file) for a learned policy; empty = train."""
+    episodes: int = 10
+    """Local run: episodes to run (one per map seed from --map-seed-start)."""
+    map_seed_start: int = 0
+    """Local run: first map seed (0..99 are the evaluation maps)."""
+    episode_seed: int = 0
+    """Local run: episode seed (enemy spawns and motion)."""
+    render: str = ""
+    """Local run: write a PNG of the first episode here."""
+    num: int = 1
+    """Training: actor processes to run."""
+    actor_id: str = ""
+    """Training: stable id of the first actor (others get -1, -2, ...); empty = '<hostname>-<pid>'."""
+    seed: int = 0
+    """Training: base seed of the actors' draws (maps, episodes, exploration)."""
+    train_map_seeds: tuple[int, int] = (1000, 1_000_000)
+    """Training maps are drawn from this half-open range (disjoint from evaluation 0..99, validation 100..199)."""
+    train_obstacles: tuple[int, int] = (4, 10)
+    """Training obstacle count range (SPEC: randomized 4 to 10)."""
+    train_enemies: tuple[int, int] = (3, 7)
+    """Training enemy count range (SPEC: randomized 3 to 7)."""
+    epsilon_start: float = 1.0
+    """Exploration at the first decision."""
+    epsilon_end: float = 0.08
+    """Exploration after the decay."""
+    epsilon_decay: int = 20_000
+    """Decisions (per actor) over which epsilon decays linearly."""
+    apex_spread: bool = False
+    """With N >= 2 actors, give actor i the fixed Ape-X epsilon 0.4^(1 + 7 i / (N - 1)) instead of the decay."""
+    publish_batch: int = 32
+    """Transitions per published batch."""
+    max_buffered: int = 20_000
+    """Transitions kept while the learner is away; the oldest beyond this are dropped and counted."""
+    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+    """The environment (evaluation defaults; training widens the counts as above)."""
+    zenoh: ZenohConfig = dataclasses.field(default_factory=ZenohConfig)
+    """Zenoh session."""
+
+
 def _from_mapping(cls: type[T], data: dict[str, Any], where: str) -> T:
     """Build a dataclass from a (nested) TOML mapping, rejecting unknown keys with a clear message."""
     if not isinstance(data, dict):

@@ -18,7 +18,7 @@ Design choices (the SPEC leaves them open):
 - Attention mask = causal AND (key is real OR key is the query itself). Real positions never attend to
   padding, so padded features cannot change Q; a padded position attends only to itself, so no softmax row
   is ever empty (no NaN).
-- The last block computes its query only at the last position (the only output Q needs): keys and values
+- The last block computes its queries only at the readout positions (the only output Q needs): keys and values
   still cover every position, so the result equals the full computation at a fraction of the cost.
 """
 
@@ -60,8 +60,8 @@ MODEL_ARCH = "dtqn-prenorm-v1"
 """Architecture tag carried by ``model_to_dict``; bumped whenever the parameter layout changes."""
 
 
-class _CausalBlock(nn.Module):
-    """Pre-norm block: x + Attn(LN(x)), then x + FFN(LN(x)), with fused QKV and torch's SDPA kernel."""
+class _Block(nn.Module):
+    """Pre-norm block: x + Attn(LN(x)), then x + FFN(LN(x)); fused QKV projection, torch's SDPA kernel."""
 
     def __init__(self, d_model: int, n_heads: int, dim_feedforward: int, dropout: float) -> None:
         super().__init__()
@@ -74,24 +74,30 @@ class _CausalBlock(nn.Module):
         self.ff_in = nn.Linear(d_model, dim_feedforward)
         self.ff_out = nn.Linear(dim_feedforward, d_model)
 
-    def forward(self, x: torch.Tensor, attn_mask: torch.Tensor, last_only: bool) -> torch.Tensor:
-        """x (N, k, d), attn_mask (N, 1, k, k) bool (True = may attend); last_only keeps only position k-1."""
-        n, k, d = x.shape
-        qkv = self.qkv(self.norm_attn(x)).view(n, k, 3, self.n_heads, d // self.n_heads)
-        q, key, value = qkv.unbind(2)  # each (N, k, H, d_head)
-        if last_only:
-            q, attn_mask, x = q[:, -1:], attn_mask[:, -1:], x[:, -1:]
-        scores = (q[:, :, None] * key[:, None]).sum(-1) * (q.shape[-1] ** -0.5)  # (N, kq, k, H)
-        weights = scores.masked_fill(~attn_mask[..., None], float("-inf")).softmax(2)
-        a = (weights[..., None] * value[:, None]).sum(2)  # (N, kq, H, d_head)
+    def forward(self, x: torch.Tensor, attn_mask: torch.Tensor, n_queries: int) -> torch.Tensor:
+        """x (N, L, d) tokens, attn_mask (N, 1, L, L) bool (True = may attend); returns the last n_queries."""
+        n, length, d = x.shape
+        qkv = self.qkv(self.norm_attn(x)).view(n, length, 3, self.n_heads, d // self.n_heads)
+        q, key, value = qkv.permute(2, 0, 3, 1, 4).unbind(0)  # each (N, H, L, d_head)
+        if n_queries < length:
+            q, attn_mask, x = q[:, :, -n_queries:], attn_mask[:, :, -n_queries:], x[:, -n_queries:]
         p = self.dropout if self.training else 0.0
-        x = x + F.dropout(self.out(a.reshape(n, -1, d)), p, self.training)
+        a = F.scaled_dot_product_attention(q, key, value, attn_mask=attn_mask, dropout_p=p)
+        x = x + F.dropout(self.out(a.transpose(1, 2).reshape(n, n_queries, d)), p, self.training)
         h = F.dropout(F.relu(self.ff_in(self.norm_ff(x))), p, self.training)
         return x + F.dropout(self.ff_out(h), p, self.training)
 
 
 class DTQN(nn.Module):
-    """Deep Transformer Q-Network: per-candidate history (k, 16) -> one Q value, read at the last position."""
+    """Deep Transformer Q-Network: per-candidate history (k, 16) -> one Q value, read at the last position.
+
+    With history_mode "chosen" the first k-1 positions (the chosen subgoals) are the same for every candidate
+    of an observation, and under causal attention so are their hidden states. When that holds for a whole
+    batch (checked exactly, per call) the net packs each observation as one sequence of k-1 + C tokens
+    (the shared prefix, then the C candidates, each attending to the real prefix and itself) instead of C
+    sequences of k tokens: the same function with 2.5x fewer tokens at k = 3, C = 9. Otherwise (e.g.
+    history_mode "tile") it runs the C sequences as they are.
+    """
 
     def __init__(
         self,
@@ -114,33 +120,51 @@ class DTQN(nn.Module):
         self.embed = nn.Linear(cfg.n_features, cfg.d_model)
         self.position = nn.Parameter(torch.empty(k, cfg.d_model).normal_(std=0.02))
         self.blocks = nn.ModuleList(
-            _CausalBlock(cfg.d_model, cfg.n_heads, cfg.dim_feedforward, cfg.dropout) for _ in range(cfg.n_layers)
+            _Block(cfg.d_model, cfg.n_heads, cfg.dim_feedforward, cfg.dropout) for _ in range(cfg.n_layers)
         )
         self.norm = nn.LayerNorm(cfg.d_model)
         self.head = nn.Linear(cfg.d_model, 1)
 
     def forward(self, obs: torch.Tensor, pad_mask: torch.Tensor) -> torch.Tensor:
         """Q values (B, C) of every candidate; obs (B, C, k, F) raw features, pad_mask (B, k)."""
-        return self._run(obs, pad_mask, last_only=True)[..., 0]
+        return self._run(obs, pad_mask, all_positions=False)
 
     def q_per_position(self, obs: torch.Tensor, pad_mask: torch.Tensor) -> torch.Tensor:
         """The head's output at every position (B, C, k); ``forward`` is its last column.
 
         Position j depends only on positions <= j (causal), which is what tests and diagnostics inspect.
         """
-        return self._run(obs, pad_mask, last_only=False)
+        return self._run(obs, pad_mask, all_positions=True)
 
-    def _run(self, obs: torch.Tensor, pad_mask: torch.Tensor, last_only: bool) -> torch.Tensor:
+    def _run(self, obs: torch.Tensor, pad_mask: torch.Tensor, all_positions: bool) -> torch.Tensor:
         b, c, k, f = self._check_shapes(obs, pad_mask)
-        x = self.embed(((obs.reshape(b * c, k, f) - self.feature_offset) / self.feature_scale)) + self.position
-        # (B, 1, k, k) -> one mask row per candidate sequence, shared by every head.
         real = pad_mask.to(torch.bool)
+        # allowed[b, j, i]: position j may attend to position i (causal, real keys, and always itself).
         allowed = self.causal & (real[:, None, :] | self.diagonal)
-        mask = allowed[:, None].expand(b, c, k, k).reshape(b * c, k, k)
-        last = len(self.blocks) - 1
+        shared = k > 1 and c > 1 and bool((obs[:, 1:, :-1] == obs[:, :1, :-1]).all())
+        if shared:
+            tokens = torch.cat([obs[:, 0, :-1], obs[:, :, -1]], dim=1)  # (B, k-1+C, F)
+            position = torch.cat([self.position[:-1], self.position[-1:].expand(c, -1)])
+            mask = torch.zeros(b, k - 1 + c, k - 1 + c, dtype=torch.bool)
+            mask[:, : k - 1, : k - 1] = allowed[:, :-1, :-1]
+            mask[:, k - 1 :, : k - 1] = allowed[:, -1:, :-1]
+            mask[:, k - 1 :, k - 1 :] = torch.eye(c, dtype=torch.bool)
+            n_out = c
+        else:
+            tokens, position, n_out = obs.reshape(b * c, k, f), self.position, 1
+            mask = allowed[:, None].expand(b, c, k, k).reshape(b * c, k, k)
+        x = self.embed((tokens - self.feature_offset) / self.feature_scale) + position
+        length = x.shape[1]
+        mask = mask[:, None]  # one mask for every head
         for i, block in enumerate(self.blocks):
-            x = block(x, mask, last_only=last_only and i == last)
-        return self.head(self.norm(x)).view(b, c, -1)
+            last = i == len(self.blocks) - 1
+            x = block(x, mask, n_queries=n_out if last and not all_positions else length)
+        y = self.head(self.norm(x))[..., 0]
+        if not all_positions:
+            return y.view(b, c)
+        if shared:
+            return torch.cat([y[:, None, : k - 1].expand(b, c, k - 1), y[:, k - 1 :, None]], dim=2)
+        return y.view(b, c, k)
 
     def _check_shapes(self, obs: torch.Tensor, pad_mask: torch.Tensor) -> tuple[int, int, int, int]:
         if obs.dim() != 4:

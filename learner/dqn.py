@@ -67,13 +67,14 @@ class DoubleDQN:
         if tuple(w.shape) != (b,) or not bool(torch.isfinite(w).all()) or bool((w < 0).any()):
             raise ValueError(f"weights must be (B,) = ({b},), finite and non-negative; got shape {tuple(w.shape)}")
 
-        # Current and next histories in one online pass: one set of kernel launches for 2B sequences.
-        q_all = self.online(torch.cat([t["obs"], t["next_obs"]]), torch.cat([t["pad_mask"], t["next_pad_mask"]]))
-        q = q_all[:b].gather(1, t["action"][:, None]).squeeze(1)
+        # The online net's next-state pass runs without a graph: folding it into the current pass (one 2B
+        # forward) would make backward pay for B rows whose gradient is zero (bench/learner.py: ~20% slower).
+        q = self.online(t["obs"], t["pad_mask"]).gather(1, t["action"][:, None]).squeeze(1)
         with torch.no_grad():
+            next_q_online = self.online(t["next_obs"], t["next_pad_mask"])
             next_q_target = self.target(t["next_obs"], t["next_pad_mask"])
             y = double_dqn_target(
-                q_all[b:].detach(), next_q_target, t["next_obs_mask"], t["reward"], t["discount"], t["terminal"]
+                next_q_online, next_q_target, t["next_obs_mask"], t["reward"], t["discount"], t["terminal"]
             )
         td = y - q
         if self.cfg.loss == "mse":

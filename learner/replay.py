@@ -16,13 +16,15 @@ in (0, 1]. ``beta`` anneals linearly from ``beta_start`` to ``beta_end`` over ``
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import tempfile
+import threading
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -30,6 +32,8 @@ from common.config import ReplayConfig
 
 FieldSpec = Mapping[str, tuple[tuple[int, ...], Any]]
 """Per-item schema: field name -> (shape of one item, dtype or anything ``np.dtype`` accepts)."""
+
+_R = TypeVar("_R")
 
 _FORMAT = "haven-replay"
 _FORMAT_VERSION = 1
@@ -97,7 +101,7 @@ class SumTree:
         self._sum[nodes] = values
         self._min[nodes] = np.where(values > 0, values, np.inf)
         for _ in range(self._depth):
-            nodes = np.unique(nodes >> 1)
+            nodes = nodes >> 1  # siblings give repeated parents; they just recompute the same value
             left, right = 2 * nodes, 2 * nodes + 1
             self._sum[nodes] = self._sum[left] + self._sum[right]
             self._min[nodes] = np.minimum(self._min[left], self._min[right])
@@ -123,6 +127,17 @@ class SumTree:
         return nodes - self._leaves
 
 
+def _locked(method: Callable[..., _R]) -> Callable[..., _R]:
+    """Run a PrioritizedReplay method under the buffer's lock (the inbox thread adds while the learner samples)."""
+
+    @functools.wraps(method)
+    def wrapper(self: PrioritizedReplay, *args: Any, **kwargs: Any) -> _R:
+        with self._lock:
+            return method(self, *args, **kwargs)
+
+    return wrapper
+
+
 @dataclasses.dataclass
 class Sample:
     """One sampled batch: item copies stacked on axis 0, where they came from, and their IS weights."""
@@ -142,7 +157,9 @@ class PrioritizedReplay:
 
     ``fields`` gives each item's shape and dtype (the learner passes the transition schema of SPEC section 4
     without the batch axis). Every random draw comes from ``np.random.default_rng(seed)``, whose state is
-    saved with the buffer. Sampling never returns an empty slot: empty slots have zero priority.
+    saved with the buffer. Sampling never returns an empty slot: empty slots have zero priority. ``add``,
+    ``sample``, ``update_priorities`` and ``save`` take an internal lock, so an inbox thread may add while the
+    update loop samples.
     """
 
     def __init__(self, cfg: ReplayConfig, fields: FieldSpec, seed: int) -> None:
@@ -167,6 +184,7 @@ class PrioritizedReplay:
         self._tree = SumTree(cfg.capacity)
         self._generations = np.zeros(cfg.capacity, dtype=np.int64)
         self._rng = np.random.default_rng(seed)
+        self._lock = threading.Lock()
         self._cursor = 0
         self._size = 0
         self._max_priority = 1.0
@@ -217,6 +235,7 @@ class PrioritizedReplay:
         with np.errstate(over="ignore", invalid="ignore"):  # callers check isfinite on the result
             return (np.abs(raw) + self.cfg.priority_eps) ** self.cfg.alpha
 
+    @_locked
     def add(self, items: Mapping[str, np.ndarray], priorities: np.ndarray | None = None) -> np.ndarray:
         """Add a stacked batch, overwriting the oldest items; returns the slots written, in row order.
 
@@ -274,7 +293,7 @@ class PrioritizedReplay:
             if array.dtype != dtype:
                 raise ValueError(f"field {name!r} has dtype {array.dtype}, expected {dtype}")
             if array.ndim != len(shape) + 1 or array.shape[1:] != shape:
-                raise ValueError(f"field {name!r} has shape {array.shape}, expected (batch, {', '.join(map(str, shape))})")
+                raise ValueError(f"field {name!r} has shape {array.shape}, expected {("batch", *shape)}")
             if batch is None:
                 batch = array.shape[0]
             elif array.shape[0] != batch:
@@ -282,9 +301,11 @@ class PrioritizedReplay:
         assert batch is not None
         return batch
 
+    @_locked
     def sample(self, batch_size: int) -> Sample:
         """Stratified proportional sample: one uniform draw in each of ``batch_size`` equal slices of the total.
 
+        Draws with replacement, so ``batch_size`` may exceed ``len(self)``.
         Raises ValueError on an empty buffer. Advances :attr:`sample_calls` (and so :attr:`beta`).
         """
         if batch_size < 1:
@@ -307,8 +328,9 @@ class PrioritizedReplay:
             weights=weights.astype(np.float32),
         )
 
+    @_locked
     def update_priorities(self, indices: np.ndarray, generations: np.ndarray, td_errors: np.ndarray) -> int:
-        """Set sampled slots' priorities from TD errors; returns how many were applied.
+        """Set sampled slots' priorities to ``(|td| + eps) ** alpha``; returns how many were applied.
 
         Entries whose slot was overwritten since sampling (generation changed) are ignored and counted in
         :attr:`stale_updates`; non-finite TD errors are ignored and counted in :attr:`nonfinite_updates`. For a
@@ -339,6 +361,7 @@ class PrioritizedReplay:
         self._max_priority = max(self._max_priority, float(np.abs(td[keep]).max()))
         return int(np.count_nonzero(keep))
 
+    @_locked
     def save(self, path: str | Path) -> None:
         """Write contents, priorities, generations, cursor, counters and RNG state to ``path`` (.npz).
 
@@ -393,7 +416,10 @@ class PrioritizedReplay:
         """
         path = Path(path)
         try:
-            with np.load(path, allow_pickle=False) as npz:
+            archive = np.load(path, allow_pickle=False)
+            if not isinstance(archive, np.lib.npyio.NpzFile):
+                raise ValueError("a single .npy array, not an .npz archive")
+            with archive as npz:
                 meta = json.loads(str(npz["meta"][()]))
                 arrays = {name: npz[name] for name in npz.files if name != "meta"}
         except FileNotFoundError:

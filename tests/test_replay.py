@@ -60,6 +60,11 @@ def make_replay(seed: int = 0, **overrides: object) -> PrioritizedReplay:
     return PrioritizedReplay(cfg, FIELDS, seed=seed)
 
 
+def stored_priorities(replay: PrioritizedReplay, raw: np.ndarray) -> np.ndarray:
+    """What the replay should store for raw priorities: (|p| + eps) ** alpha."""
+    return (np.abs(raw) + replay.cfg.priority_eps) ** replay.cfg.alpha
+
+
 def brute_force_find(values: np.ndarray, prefix_sums: np.ndarray) -> np.ndarray:
     return np.searchsorted(np.cumsum(values), prefix_sums, side="right")
 
@@ -244,13 +249,13 @@ def test_ring_buffer_overwrites_the_oldest_and_wraps_within_a_call() -> None:
     assert len(replay) == 5 and replay.cursor == 2
     np.testing.assert_array_equal(replay.generations, [2, 2, 1, 1, 1])
     np.testing.assert_array_equal(slot_ids(replay), [5, 6, 2, 3, 4])
-    np.testing.assert_allclose(replay.priorities, replay._transform(np.array([5.0, 6, 2, 3, 4])))
+    np.testing.assert_allclose(replay.priorities, stored_priorities(replay, np.array([5.0, 6, 2, 3, 4])))
 
     # A batch larger than the capacity keeps its newest rows, still in ring order.
     slots = replay.add(make_batch(np.arange(7, 19), rng), np.arange(7.0, 19))
     np.testing.assert_array_equal(slots, [4, 0, 1, 2, 3])
     np.testing.assert_array_equal(slot_ids(replay), [15, 16, 17, 18, 14])
-    np.testing.assert_allclose(replay.priorities, replay._transform(np.array([15.0, 16, 17, 18, 14])))
+    np.testing.assert_allclose(replay.priorities, stored_priorities(replay, np.array([15.0, 16, 17, 18, 14])))
     np.testing.assert_array_equal(replay.generations, [3, 3, 2, 2, 2])
     assert replay.cursor == (2 + 12) % 5 and len(replay) == 5 and replay.inserted == 19
 
@@ -259,10 +264,10 @@ def test_items_without_priorities_get_the_max_priority() -> None:
     replay = make_replay()
     rng = np.random.default_rng(0)
     replay.add(make_batch(np.arange(2), rng))
-    np.testing.assert_allclose(replay.priorities[:2], replay._transform(np.array([1.0, 1.0])))
+    np.testing.assert_allclose(replay.priorities[:2], stored_priorities(replay, np.array([1.0, 1.0])))
     replay.add(make_batch(np.arange(2, 3), rng), np.array([7.0]))
     replay.add(make_batch(np.arange(3, 4), rng))
-    assert replay.priorities[3] == pytest.approx(replay._transform(np.array([7.0]))[0])
+    assert replay.priorities[3] == pytest.approx(stored_priorities(replay, np.array([7.0]))[0])
 
 
 def _bad_batches() -> list[tuple[str, dict[str, np.ndarray], np.ndarray]]:
@@ -318,7 +323,7 @@ def test_priority_update_for_an_overwritten_slot_is_ignored() -> None:
     applied = replay.update_priorities(sample.indices, sample.generations, td)
     assert applied == np.count_nonzero(~overwritten)
     assert replay.stale_updates == np.count_nonzero(overwritten)
-    np.testing.assert_allclose(replay.priorities, replay._transform(np.array([2.0, 2.0, 100.0, 100.0])))
+    np.testing.assert_allclose(replay.priorities, stored_priorities(replay, np.array([2.0, 2.0, 100.0, 100.0])))
     assert replay.max_priority == 100.0
 
 
@@ -328,14 +333,14 @@ def test_non_finite_td_errors_are_ignored_and_counted() -> None:
     generations = replay.generations[:3].copy()
     applied = replay.update_priorities(np.arange(3), generations, np.array([np.nan, np.inf, 3.0]))
     assert applied == 1 and replay.nonfinite_updates == 2 and replay.stale_updates == 0
-    np.testing.assert_allclose(replay.priorities[:3], replay._transform(np.array([1.0, 1.0, 3.0])))
+    np.testing.assert_allclose(replay.priorities[:3], stored_priorities(replay, np.array([1.0, 1.0, 3.0])))
 
 
 def test_repeated_slot_in_one_update_takes_the_last_value() -> None:
     replay = make_replay(capacity=4)
     replay.add(make_batch(np.arange(2), np.random.default_rng(0)), np.ones(2))
     replay.update_priorities(np.array([1, 0, 1]), np.array([1, 1, 1]), np.array([5.0, 2.0, 9.0]))
-    np.testing.assert_allclose(replay.priorities[:2], replay._transform(np.array([2.0, 9.0])))
+    np.testing.assert_allclose(replay.priorities[:2], stored_priorities(replay, np.array([2.0, 9.0])))
 
 
 @pytest.mark.parametrize(
@@ -431,6 +436,10 @@ def test_mismatched_schema_and_foreign_npz_are_refused(tmp_path: Path) -> None:
     np.savez(tmp_path / "other.npz", weights=np.zeros(3))
     with pytest.raises(ReplayFileError, match="meta"):
         PrioritizedReplay.load(tmp_path / "other.npz", replay.cfg, FIELDS)
+    with open(tmp_path / "single.npz", "wb") as file:  # a bare .npy under an .npz name
+        np.save(file, np.zeros(3))
+    with pytest.raises(ReplayFileError, match="npy"):
+        PrioritizedReplay.load(tmp_path / "single.npz", replay.cfg, FIELDS)
     with pytest.raises(FileNotFoundError):
         PrioritizedReplay.load(tmp_path / "missing.npz", replay.cfg, FIELDS)
 

@@ -61,6 +61,9 @@ class PolyGenConfig:
     """3 x 3 morphological opening steps (speck removal), applied after closing."""
     min_cluster_cells: int = 3
     """Clusters with fewer occupied cells (after morphology) are noise and dropped."""
+    hull_cell_fraction: float = 0.25
+    """A cell enters its cluster's hull only with at least this fraction of the point count of the densest
+    cell in its 3 x 3 neighbourhood (0 = every cell); sparse cells beside dense ones are noise."""
     simplify_tolerance: float = 0.02
     """Douglas-Peucker tolerance for the hulls (a vertex subset of a convex polygon stays convex)."""
 
@@ -79,6 +82,8 @@ class PolyGenConfig:
         for name in ("closing_iterations", "opening_iterations"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 0.0 <= self.hull_cell_fraction <= 1.0:
+            raise ValueError(f"hull_cell_fraction must be in [0, 1], got {self.hull_cell_fraction}")
         if self.simplify_tolerance < 0.0:
             raise ValueError(f"simplify_tolerance must be >= 0, got {self.simplify_tolerance}")
 
@@ -126,6 +131,17 @@ def dilate(grid: np.ndarray, iterations: int = 1) -> np.ndarray:
         out = rows.copy()
         out[:, 1:] |= rows[:, :-1]
         out[:, :-1] |= rows[:, 1:]
+    return out
+
+
+def max_filter(values: np.ndarray) -> np.ndarray:
+    """Maximum over each cell's 3 x 3 neighbourhood (outside the grid ignored)."""
+    rows = values.copy()
+    np.maximum(rows[1:], values[:-1], out=rows[1:])
+    np.maximum(rows[:-1], values[1:], out=rows[:-1])
+    out = rows.copy()
+    np.maximum(out[:, 1:], rows[:, :-1], out=out[:, 1:])
+    np.maximum(out[:, :-1], rows[:, 1:], out=out[:, :-1])
     return out
 
 
@@ -243,7 +259,10 @@ def polygen(points: np.ndarray, pose: Pose2D, config: PolyGenConfig | None = Non
     # with the noise averaged down, while the hull of raw points follows the noise's extremes outward.
     # Every surviving cluster owns such cells: a cell added by closing touches an original cell, and each
     # 3 x 3 square kept by opening contains one, so no cluster is made of filled cells alone.
-    hit = np.flatnonzero(counts)
+    # Cells much sparser than their densest neighbour hold stray returns that range noise pushed off a
+    # surface; they still join clusters but stay out of the hull.
+    hit = np.flatnonzero(counts >= config.hull_cell_fraction * max_filter(counts.reshape(shape)).ravel())
+    hit = hit[counts[hit] > 0]
     means = np.column_stack(
         [np.bincount(cell, weights=xy[:, axis], minlength=n_cells)[hit] / counts[hit] for axis in (0, 1)]
     )

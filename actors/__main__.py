@@ -1,0 +1,78 @@
+"""`python -m actors`: run a method locally and print its metrics, or run training actors.
+
+A learned policy (haven) without --checkpoint trains: N actors connect to the learner over Zenoh.
+Anything else runs --episodes locally on evaluation maps and prints the SPEC section 5 metrics.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+import numpy as np
+
+from actors.policies import is_subgoal_policy, make_policy
+from actors.rollout import run_episode
+from common.config import ActorConfig, ConfigError, parse_cli
+
+LEARNED = ("haven",)
+
+
+def run_local(cfg: ActorConfig) -> list[dict[str, float]]:
+    """Run cfg.episodes episodes of cfg.policy, printing a line per episode and a summary."""
+    subgoal = is_subgoal_policy(cfg.policy)
+    kwargs = {"checkpoint": cfg.checkpoint} if cfg.policy in LEARNED else {}
+    policy = make_policy(cfg.policy, **kwargs)
+    results = []
+    start = time.perf_counter()
+    for i in range(cfg.episodes):
+        map_seed = cfg.map_seed_start + i
+        render = cfg.render if (cfg.render and i == 0) else None
+        m = run_episode(policy, subgoal, cfg.env, map_seed, cfg.episode_seed, render)
+        results.append(m)
+        elapsed = time.perf_counter() - start
+        eta = elapsed / (i + 1) * (cfg.episodes - i - 1)
+        print(
+            f"[{i + 1}/{cfg.episodes}] map {map_seed}: success {m['success']:.0f} collision {m['collision']:.0f} "
+            f"path {m['path_length']:.1f} m exposure {m['exposure']:.2f} s clearance {m['min_clearance']:.2f} m "
+            f"| {sum(r['steps'] for r in results) / elapsed:.0f} steps/s, ETA {eta:.0f} s",
+            flush=True,
+        )
+    print(summary_line(cfg.policy, results))
+    if cfg.render:
+        print(f"rendered the first episode to {cfg.render}")
+    return results
+
+
+def summary_line(policy: str, results: list[dict[str, float]]) -> str:
+    def mean(key: str) -> float:
+        vals = [r[key] for r in results if not math.isnan(r[key])]
+        return float(np.mean(vals)) if vals else math.nan
+
+    return (
+        f"{policy}: {len(results)} episodes | success {mean('success'):.3f} | collision {mean('collision'):.3f} | "
+        f"path {mean('path_length'):.1f} m | time to goal {mean('time_to_goal'):.1f} s | "
+        f"exposure {mean('exposure'):.2f} s ({mean('exposure_fraction') * 100:.1f} %) | "
+        f"min clearance {mean('min_clearance'):.2f} m"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        cfg = parse_cli(ActorConfig, argv, __doc__)
+        is_subgoal_policy(cfg.policy)
+    except (ConfigError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if cfg.policy in LEARNED and not cfg.checkpoint:
+        from actors.actor import run_actors
+
+        return run_actors(cfg)
+    run_local(cfg)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

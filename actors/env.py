@@ -1,0 +1,201 @@
+"""`HavenNav-v0`: one step = one high-level decision (SPEC sections 2-3).
+
+The action is a candidate index (Discrete(C) with a validity mask in the observation and in
+`info["action_mask"]`); the env then tracks that subgoal with a low-level tracker (HAVEN's potential-field
+controller by default) for up to H low-level steps, until the subgoal is reached, the goal is reached or the
+episode ends. The reward is the decision's SMDP return R = sum_j gamma^j r_j, and `info["discount"]` is
+gamma^tau, which is what a Q-learner bootstraps with. `info["rewards"]` has each reward term summed over the
+decision (undiscounted, like highway-env), `info["cost"]` the exposure seconds (Safety-Gymnasium convention).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from actors.controller import PotentialFieldController
+from actors.world import World
+from common.config import EnvConfig
+from common.features import N_FEATURES, Candidates, History, candidate_features, make_candidates
+
+#: (world, target) -> command u for one low-level step.
+Tracker = Callable[[World, np.ndarray], np.ndarray]
+#: Every raw feature is a position, speed, distance or count inside the 20 x 20 m workspace.
+FEATURE_BOUND = 50.0
+REWARD_TERMS = ("progress", "goal_progress", "exposed", "collision", "time", "subgoal", "goal", "timeout")
+
+
+class HavenNavEnv(gym.Env):
+    """Subgoal selection in the HAVEN world.
+
+    reset(seed=..., options={"map_seed": m, "episode_seed": e}) fixes the episode; without options the seeds
+    are drawn from `map_seeds` (or any 31-bit seed) with the env's np_random.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(
+        self,
+        config: EnvConfig | None = None,
+        map_seeds: Sequence[int] | None = None,
+        tracker: Tracker | None = None,
+        render_mode: str | None = None,
+    ):
+        self.config = config or EnvConfig()
+        cc = self.config.candidates
+        self.map_seeds = None if map_seeds is None else list(map_seeds)
+        self._tracker = tracker
+        self.render_mode = render_mode
+        C, k = cc.max_candidates, cc.history
+        self.observation_space = spaces.Dict(
+            {
+                "obs": spaces.Box(-FEATURE_BOUND, FEATURE_BOUND, (C, k, N_FEATURES), np.float32),
+                "obs_mask": spaces.Box(0, 1, (C,), np.uint8),
+                "pad_mask": spaces.Box(0, 1, (k,), np.uint8),
+            }
+        )
+        self.action_space = spaces.Discrete(C)
+        self.world: World | None = None
+        self.history = History(k, cc.history_mode)
+        self.subgoals: list[np.ndarray] = []
+        self.prev_action: int | None = None
+
+    # -- gym API -------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        if "map_seed" in options:
+            map_seed = int(options["map_seed"])
+        elif self.map_seeds:
+            map_seed = int(self.np_random.choice(self.map_seeds))
+        else:
+            map_seed = int(self.np_random.integers(2**31))
+        episode_seed = int(options.get("episode_seed", self.np_random.integers(2**31)))
+        wc = self.config.world
+        self.world = World(wc, map_seed, episode_seed)
+        self.controller = PotentialFieldController(self.config.controller, wc.v_max, wc.agent_radius, wc.bounds)
+        self.history.reset()
+        self.subgoals = []
+        self.prev_action = None
+        self.episode_return = 0.0
+        self.decisions = 0
+        obs = self._observe()
+        return obs, self._info()
+
+    def step(self, action):
+        if self.world is None or self.world.done:
+            raise RuntimeError("call reset() before step()")
+        cc, rc, world = self.config.candidates, self.config.reward, self.world
+        action = int(action)
+        invalid = not (0 <= action < cc.max_candidates and self.cands.mask[action])
+        if invalid:  # e.g. a random sample from action_space: fall back to the goal, which is always valid
+            action = 0
+        self.history.commit(self.features[action])
+        target = self.cands.points[action].copy()
+        approach = self.cands.approach[action].copy()
+        is_goal = action == 0
+        self.subgoals.append(target)
+        self.prev_action = action
+        self.decisions += 1
+
+        terms = dict.fromkeys(REWARD_TERMS, 0.0)
+        ret, disc, tau = 0.0, 1.0, 0
+        d_sub = math.dist(world.position, target)
+        d_goal = math.dist(world.position, world.goal)
+        exposed_steps = 0
+        result = None
+        while tau < cc.decision_steps:
+            result = world.step(self.track(target))
+            tau += 1
+            pos = world.position
+            r_terms = dict.fromkeys(REWARD_TERMS, 0.0)
+            new_sub, new_goal = math.dist(pos, target), math.dist(pos, world.goal)
+            r_terms["progress"] = rc.w_progress * (d_sub - new_sub)
+            r_terms["goal_progress"] = rc.w_goal_progress * (d_goal - new_goal)
+            r_terms["exposed"] = -rc.w_exposed * result.seen
+            r_terms["collision"] = -rc.w_collision * result.collision
+            r_terms["time"] = -rc.w_time
+            d_sub, d_goal = new_sub, new_goal
+            exposed_steps += result.seen
+            reached_sub = not is_goal and (d_sub <= cc.subgoal_reached or math.dist(pos, approach) <= cc.approach_reached)
+            if result.reached_goal:
+                r_terms["goal"] = rc.b_goal
+            elif reached_sub:
+                r_terms["subgoal"] = rc.b_subgoal
+            if result.truncated:
+                r_terms["timeout"] = rc.p_fail
+            r = sum(r_terms.values())
+            for key, value in r_terms.items():
+                terms[key] += value
+            ret += disc * r
+            disc *= rc.gamma
+            if world.done or reached_sub:
+                break
+        self.episode_return += sum(terms.values())
+        terminated = result.terminated
+        truncated = result.truncated
+        obs = self._observe()
+        info = self._info()
+        info.update(
+            discount=disc,
+            tau=tau,
+            rewards=terms,
+            cost=exposed_steps * world.cfg.dt,
+            invalid_action=invalid,
+            is_success=bool(world.success),
+        )
+        if terminated or truncated:
+            info["episode_metrics"] = self.episode_metrics()
+        return obs, float(ret), bool(terminated), bool(truncated), info
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from actors.render import render_rgb
+
+        return render_rgb(self.world, self.subgoals, self.cands)
+
+    # -- internals -----------------------------------------------------------------------------------
+    def track(self, target: np.ndarray) -> np.ndarray:
+        """The low-level command toward a subgoal: the given tracker, else HAVEN's potential field."""
+        world = self.world
+        if self._tracker is not None:
+            return self._tracker(world, target)
+        return self.controller.force(world.position, target, world.obstacles, world.enemies, world.enemy_velocity, world.seeing)
+
+    def _observe(self) -> dict[str, np.ndarray]:
+        world = self.world
+        _, union = world.visibility()
+        cands: Candidates = make_candidates(
+            world.position, world.goal, world.obstacles, world.map.centroids, union,
+            self.config.candidates, world.cfg.agent_radius,
+        )  # fmt: skip
+        self.cands = cands
+        self.features = candidate_features(
+            world.position, world.velocity, world.goal, cands, world.enemies, world.obstacle_edges, len(world.seeing) > 0
+        )
+        seq, pad = self.history.build(self.features)
+        return {"obs": seq, "obs_mask": cands.mask.astype(np.uint8), "pad_mask": pad}
+
+    def _info(self) -> dict[str, Any]:
+        return {
+            "action_mask": self.cands.mask.copy(),
+            "prev_action": self.prev_action,
+            "map_seed": self.world.map_seed,
+            "episode_seed": self.world.episode_seed,
+        }
+
+    def episode_metrics(self) -> dict[str, float]:
+        """The world's SPEC section 5 metrics plus return and decision count."""
+        m = self.world.metrics()
+        m["return"] = self.episode_return
+        m["decisions"] = float(self.decisions)
+        return m
+
+
+gym.register(id="HavenNav-v0", entry_point="actors.env:HavenNavEnv")

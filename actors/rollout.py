@@ -1,0 +1,40 @@
+"""Run one episode of any method on a (map seed, episode seed) and return its metrics."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from actors.env import HavenNavEnv
+from actors.policies.base import run_low_level
+from actors.world import World
+from common.config import EnvConfig
+
+
+def run_episode(
+    policy: Any,
+    subgoal: bool,
+    env_cfg: EnvConfig,
+    map_seed: int,
+    episode_seed: int,
+    render: str | Path | None = None,
+) -> dict[str, float]:
+    """One episode of `policy` (a LowLevelPolicy, or a SubgoalPolicy when `subgoal`); optionally a PNG."""
+    if subgoal:
+        env = HavenNavEnv(env_cfg, tracker=getattr(policy, "tracker", None))
+        obs, info = env.reset(options={"map_seed": map_seed, "episode_seed": episode_seed})
+        policy.reset()
+        done = False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(policy.select(obs, info))
+            done = terminated or truncated
+        world, subgoals, cands, metrics = env.world, env.subgoals, env.cands, info["episode_metrics"]
+    else:
+        world = World(env_cfg.world, map_seed, episode_seed)
+        metrics = run_low_level(world, policy)
+        subgoals, cands = None, None
+    if render:
+        from actors.render import render_png
+
+        render_png(world, render, subgoals, cands)
+    return metrics
