@@ -116,10 +116,10 @@ def main() -> None:
     print(f"replay bench: capacity {args.capacity}, batch {args.batch}, k {args.k}, {item_bytes} B/item, "
           f"{args.iters} iters")
     print(f"  fill to capacity           {fill_s:8.2f} s   ({args.capacity / fill_s:,.0f} items/s)")
-    print(f"  add (batch {args.batch})              {add_us:8.1f} us  ({add_us / plain_add_us:.2f}x plain ring copy"
-          f" {plain_add_us:.1f} us)")
-    print(f"  sample (batch {args.batch})           {sample_us:8.1f} us  ({sample_us / uniform_us:.2f}x uniform gather"
-          f" {uniform_us:.1f} us)")
+    print(f"  add (batch {args.batch})              {add_us:8.1f} us  "
+          f"({add_us / plain_add_us:.2f}x plain ring copy {plain_add_us:.1f} us)")
+    print(f"  sample (batch {args.batch})           {sample_us:8.1f} us  "
+          f"({sample_us / uniform_us:.2f}x uniform gather {uniform_us:.1f} us)")
     print(f"  update_priorities ({args.batch})     {update_us:8.1f} us")
     print(f"  sample + update (batch {args.batch})  {sample_update_us:8.1f} us  "
           f"({1e6 / sample_update_us:,.0f} updates/s of replay work)")

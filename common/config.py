@@ -295,6 +295,54 @@ class ActorConfig:
     """Zenoh session."""
 
 
+@dataclasses.dataclass
+class LearnerConfig:
+    """`python -m learner`: replay, Double-DQN updates, weight broadcast, checkpoints, MCAP log, metrics."""
+
+    run_dir: str = "runs/haven"
+    """Checkpoints, MCAP log, metrics (TensorBoard + CSV) and the run record go here."""
+    spawn_actors: int = 0
+    """Start this many local actor processes (one command trains on one machine)."""
+    serial: bool = False
+    """Debug mode: one actor and the learner in this process, same components, no Zenoh."""
+    max_minutes: float = 0.0
+    """Stop cleanly (checkpoint written, log finalized) after this many minutes; 0 = no limit."""
+    max_updates: int = 0
+    """Stop cleanly after this many updates; 0 = no limit."""
+    resume: bool = False
+    """Continue from run_dir's last checkpoint (model, target, optimizer, counters, schedules)."""
+    save_replay: bool = False
+    """Also save the replay buffer with every checkpoint and restore it on --resume."""
+    seed: int = 0
+    """Seeds the network initialization, replay sampling and the spawned actors."""
+    torch_threads: int = 1
+    """Intra-op threads for torch (the learner shares 2 cores with the actors)."""
+    publish_every: int = 25
+    """Updates between weight broadcasts."""
+    checkpoint_minutes: float = 5.0
+    """Minutes between checkpoints (one is always written at a clean stop)."""
+    eval_minutes: float = 5.0
+    """Minutes between greedy evaluations on validation maps; 0 = never."""
+    eval_maps: tuple[int, int] = (100, 120)
+    """Validation map seeds [start, stop): never used for training (100..199) nor for the final protocol (0..99)."""
+    progress_seconds: float = 10.0
+    """Seconds between progress lines and stats messages."""
+    log_transitions: bool = True
+    """Record every accepted transition and episode in the run's MCAP log."""
+    log_max_mb: float = 256.0
+    """MCAP file size (MiB) at which the log rotates to a new file."""
+    model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
+    """The DTQN (model.history must equal actor.env.candidates.history)."""
+    dqn: DQNConfig = dataclasses.field(default_factory=DQNConfig)
+    """The Double-DQN update."""
+    replay: ReplayConfig = dataclasses.field(default_factory=ReplayConfig)
+    """Prioritized replay."""
+    actor: ActorConfig = dataclasses.field(default_factory=ActorConfig)
+    """Actors spawned by --spawn-actors or --serial, and the env used for evaluation."""
+    zenoh: ZenohConfig = dataclasses.field(default_factory=ZenohConfig)
+    """Zenoh session (the learner listens on zenoh.endpoint)."""
+
+
 def _from_mapping(cls: type[T], data: dict[str, Any], where: str) -> T:
     """Build a dataclass from a (nested) TOML mapping, rejecting unknown keys with a clear message."""
     if not isinstance(data, dict):
@@ -358,11 +406,24 @@ def load_toml(cls: type[T], path: str | Path) -> T:
     return _from_mapping(cls, data, str(path))
 
 
+#: The SPEC's short flags for both entry points, mapped onto the nested config fields.
+ALIASES = {"--namespace": "--zenoh.namespace", "--endpoint": "--zenoh.endpoint"}
+
+
+def _expand_alias(arg: str) -> str:
+    name, eq, value = arg.partition("=")
+    return ALIASES.get(name, name) + eq + value if arg.startswith("--") else arg
+
+
 def parse_cli(cls: type[T], argv: list[str] | None, description: str) -> T:
-    """Parse ``argv`` into ``cls``: defaults, then ``--config FILE`` (TOML), then command-line overrides."""
+    """Parse ``argv`` into ``cls``: defaults, then ``--config FILE`` (TOML), then command-line overrides.
+
+    ``--namespace`` and ``--endpoint`` are accepted as short forms of ``--zenoh.namespace`` and
+    ``--zenoh.endpoint``.
+    """
     import tyro
 
-    argv = list(argv or [])
+    argv = [_expand_alias(a) for a in argv or []]
     default = cls()
     if "--config" in argv:
         i = argv.index("--config")

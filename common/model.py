@@ -18,8 +18,10 @@ Design choices (the SPEC leaves them open):
 - Attention mask = causal AND (key is real OR key is the query itself). Real positions never attend to
   padding, so padded features cannot change Q; a padded position attends only to itself, so no softmax row
   is ever empty (no NaN).
-- The last block computes its queries only at the readout positions (the only output Q needs): keys and values
-  still cover every position, so the result equals the full computation at a fraction of the cost.
+- The last block computes its queries only at the readout positions (the only output Q needs): keys and
+  values still cover every position, so the result equals the full computation at a fraction of the cost.
+- Shared-prefix packing (see ``DTQN``): with history_mode "chosen" the first k-1 positions are the same for
+  every candidate, so they are computed once per observation instead of once per candidate.
 """
 
 from __future__ import annotations
@@ -138,6 +140,7 @@ class DTQN(nn.Module):
 
     def _run(self, obs: torch.Tensor, pad_mask: torch.Tensor, all_positions: bool) -> torch.Tensor:
         b, c, k, f = self._check_shapes(obs, pad_mask)
+        obs = obs.to(torch.float32)
         real = pad_mask.to(torch.bool)
         # allowed[b, j, i]: position j may attend to position i (causal, real keys, and always itself).
         allowed = self.causal & (real[:, None, :] | self.diagonal)
@@ -239,42 +242,41 @@ def double_dqn_target(
     return reward + discount * torch.where(bootstrap, value, torch.zeros_like(value))
 
 
-_BATCH_KEYS = (
-    "obs", "obs_mask", "pad_mask", "action", "reward", "discount",
-    "next_obs", "next_obs_mask", "next_pad_mask", "terminal",
-)  # fmt: skip
+_BATCH_SHAPES: dict[str, str] = {
+    "obs": "BCkF", "obs_mask": "BC", "pad_mask": "Bk", "action": "B", "reward": "B", "discount": "B",
+    "next_obs": "BCkF", "next_obs_mask": "BC", "next_pad_mask": "Bk", "terminal": "B",
+}  # fmt: skip
+"""The transition fields the target needs and their axes (wire layout, SPEC section 4)."""
 
 
 def batch_to_tensors(batch: Mapping[str, np.ndarray | torch.Tensor], cfg: ModelConfig) -> dict[str, torch.Tensor]:
-    """Check a transition batch (wire layout, SPEC section 4) and view it as tensors (no copy for float32).
+    """Check a transition batch and view it as tensors (float32 input is not copied).
 
-    Masks and ``terminal`` become bool, ``action`` int64, floats float32. Unneeded keys (``truncated``,
-    ``priority``, ...) are ignored: truncation only means "not terminal", which is already what bootstraps.
-    Raises ValueError naming the first key that is missing or has the wrong shape.
+    Masks and ``terminal`` become bool, ``action`` int64, the rest float32. Other keys (``truncated``,
+    ``priority``, replay indices) are ignored: a truncated transition is simply not terminal, so it
+    bootstraps. Raises ValueError naming the first field that is missing or has the wrong shape.
     """
-    missing = [key for key in _BATCH_KEYS if key not in batch]
+    missing = [key for key in _BATCH_SHAPES if key not in batch]
     if missing:
         raise ValueError(f"transition batch lacks {missing}")
-    t = {key: torch.as_tensor(batch[key]) for key in _BATCH_KEYS}
-    b = t["action"].shape[0] if t["action"].dim() == 1 else -1
-    c, k, f = t["obs"].shape[1:] if t["obs"].dim() == 4 else (-1, -1, -1)
-    expected = {
-        "obs": (b, c, k, f), "next_obs": (b, c, k, f), "obs_mask": (b, c), "next_obs_mask": (b, c),
-        "pad_mask": (b, k), "next_pad_mask": (b, k), "action": (b,), "reward": (b,), "discount": (b,),
-        "terminal": (b,),
-    }  # fmt: skip
-    for key, shape in expected.items():
-        if b < 0 or c < 0 or tuple(t[key].shape) != shape:
-            raise ValueError(f"transition batch: {key} has shape {tuple(t[key].shape)}, expected {shape}")
-    if k != cfg.history or f != cfg.n_features:
-        raise ValueError(f"transition batch has k={k}, F={f}; the model expects k={cfg.history}, F={cfg.n_features}")
-    action = t["action"].to(torch.int64)
-    if b and not bool(((action >= 0) & (action < c)).all()):
-        raise ValueError(f"transition batch: action outside [0, {c})")
-    out = {key: t[key].to(torch.float32) for key in ("obs", "next_obs", "reward", "discount")}
-    out.update({key: t[key].to(torch.bool) for key in ("obs_mask", "next_obs_mask", "pad_mask", "next_pad_mask")})
-    out["terminal"] = t["terminal"].to(torch.bool)
-    out["action"] = action
+    t = {key: torch.as_tensor(batch[key]) for key in _BATCH_SHAPES}
+    if t["obs"].dim() != 4:
+        raise ValueError(f"transition batch: obs must be (B, C, k, F), got {tuple(t['obs'].shape)}")
+    sizes = dict(zip("BCkF", t["obs"].shape, strict=True))
+    for key, axes in _BATCH_SHAPES.items():
+        expected = tuple(sizes[a] for a in axes)
+        if tuple(t[key].shape) != expected:
+            raise ValueError(f"transition batch: {key} has shape {tuple(t[key].shape)}, expected {expected}")
+    if (sizes["k"], sizes["F"]) != (cfg.history, cfg.n_features):
+        raise ValueError(
+            f"transition batch has k={sizes['k']}, F={sizes['F']}; the model expects k={cfg.history}, "
+            f"F={cfg.n_features}"
+        )
+    out = {key: t[key].to(torch.bool) for key in ("obs_mask", "pad_mask", "next_obs_mask", "next_pad_mask", "terminal")}
+    out.update({key: t[key].to(torch.float32) for key in ("obs", "next_obs", "reward", "discount")})
+    out["action"] = t["action"].to(torch.int64)
+    if not bool(((out["action"] >= 0) & (out["action"] < sizes["C"])).all()):
+        raise ValueError(f"transition batch: action outside [0, {sizes['C']})")
     return out
 
 
@@ -310,34 +312,37 @@ def model_to_dict(cfg: ModelConfig) -> dict[str, Any]:
 
 
 def model_from_dict(d: Mapping[str, Any], expect: ModelConfig | None = None) -> ModelConfig:
-    """Inverse of ``model_to_dict``. Raises ValueError on another architecture, missing or unknown fields,
-    wrong types, or (when ``expect`` is given) any field that differs from the receiver's own config."""
+    """Inverse of ``model_to_dict``.
+
+    Raises ValueError on another architecture tag, missing or unknown fields, wrong types, impossible sizes,
+    or (when ``expect``, the receiver's own config, is given) any field that differs from it.
+    """
     if not isinstance(d, Mapping):
         raise ValueError(f"model description must be a map, got {type(d).__name__}")
     if d.get("arch") != MODEL_ARCH:
         raise ValueError(f"model architecture {d.get('arch')!r} is not this code's {MODEL_ARCH!r}")
-    fields = {f.name: f for f in dataclasses.fields(ModelConfig)}
     given = {key: value for key, value in d.items() if key != "arch"}
-    missing = sorted(set(fields) - set(given))
-    unknown = sorted(set(given) - set(fields))
+    defaults = dataclasses.asdict(ModelConfig())
+    missing, unknown = sorted(set(defaults) - set(given)), sorted(set(given) - set(defaults))
     if missing or unknown:
         raise ValueError(f"model description: missing fields {missing}, unknown fields {unknown}")
-    defaults = ModelConfig()
     for name, value in given.items():
-        kind = type(getattr(defaults, name))
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool) if kind is float else type(value) is kind
+        if isinstance(defaults[name], float):
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        else:
+            ok = type(value) is type(defaults[name])
         if not ok:
-            raise ValueError(f"model description: {name} = {value!r} is not a {kind.__name__}")
-    cfg = ModelConfig(**{**given, "dropout": float(given["dropout"])})
+            raise ValueError(f"model description: {name} = {value!r} is not a {type(defaults[name]).__name__}")
+    cfg = ModelConfig(**{name: float(v) if isinstance(defaults[name], float) else v for name, v in given.items()})
     _validate_config(cfg)
     if expect is not None:
-        diff = {
+        diff = [
             f"{name}: received {getattr(cfg, name)!r}, expected {getattr(expect, name)!r}"
-            for name in fields
+            for name in defaults
             if getattr(cfg, name) != getattr(expect, name)
-        }
+        ]
         if diff:
-            raise ValueError("model description does not match this process's model: " + "; ".join(sorted(diff)))
+            raise ValueError("model description does not match this process's model: " + "; ".join(diff))
     return cfg
 
 

@@ -18,6 +18,7 @@ finite number of seconds >= 0 when it is true; every other float must be finite.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import io
 import math
 import re
@@ -351,6 +352,12 @@ def encode_transitions(batch: TransitionBatch) -> bytes:
     return _pack(message)
 
 
+@functools.lru_cache(maxsize=16)
+def _default_max_bytes(max_batch: int, n_candidates: int, history: int, n_features: int) -> int:
+    shapes = item_shapes(n_candidates=n_candidates, history=history, n_features=n_features)
+    return max_batch * sum(dtype.itemsize * math.prod(shape) for dtype, shape in shapes.values()) + 65536
+
+
 def decode_transitions(
     payload: bytes | bytearray | memoryview,
     *,
@@ -369,15 +376,7 @@ def decode_transitions(
     field, so one actor cannot publish under another's name. Raises WireError on any failure.
     """
     if max_bytes is None:
-        per_item = sum(
-            spec.dtype.itemsize * math.prod(shape)
-            for spec, (_, shape) in zip(
-                ARRAY_FIELDS.values(),
-                item_shapes(n_candidates=n_candidates, history=history, n_features=n_features).values(),
-                strict=True,
-            )
-        )
-        max_bytes = max_batch * per_item + 65536
+        max_bytes = _default_max_bytes(max_batch, n_candidates, history, n_features)
     message = _unpack(payload, max_bytes)
     actor = _check_id(_require(message, "actor"), "actor")
     if expected_actor is not None and actor != expected_actor:
@@ -568,7 +567,8 @@ def _check_model(model: object) -> dict[str, Any]:
     for key, value in model.items():
         if not isinstance(key, str):
             raise WireError("type", f"model key {key!r} is not a string")
-        if not (isinstance(value, scalar) or (isinstance(value, (list, tuple)) and all(isinstance(v, scalar) for v in value))):
+        is_list = isinstance(value, (list, tuple)) and all(isinstance(v, scalar) for v in value)
+        if not (isinstance(value, scalar) or is_list):
             raise WireError("type", f"model[{key!r}] must be a scalar or a list of scalars, got {value!r}")
     return {k: list(v) if isinstance(v, tuple) else v for k, v in model.items()}
 
@@ -578,11 +578,12 @@ def encode_weights(version: int, model: Mapping[str, Any], state_dict: Mapping[s
 
     Tensors are detached and moved to the CPU first, so any receiver can load them.
     """
-    import torch
+    import torch  # here, not at module level: transitions, episodes and stats users need no torch import
 
+    message = {"version": _uint(version, "version"), "model": _check_model(dict(model))}
     buffer = io.BytesIO()
     torch.save({name: tensor.detach().cpu() for name, tensor in state_dict.items()}, buffer)
-    return _pack({"version": _uint(version, "version"), "model": _check_model(dict(model)), "state_dict": buffer.getvalue()})
+    return _pack({**message, "state_dict": buffer.getvalue()})
 
 
 def decode_weights(
@@ -594,7 +595,7 @@ def decode_weights(
     not load into a map str -> Tensor raises WireError("weights"), and NaN/inf in a floating tensor
     raises WireError("non_finite") so a diverged learner cannot poison its actors.
     """
-    import torch
+    import torch  # lazily, as in encode_weights
 
     message = _unpack(payload, max_bytes)
     version = _uint(_require(message, "version"), "version")

@@ -293,7 +293,7 @@ class PrioritizedReplay:
             if array.dtype != dtype:
                 raise ValueError(f"field {name!r} has dtype {array.dtype}, expected {dtype}")
             if array.ndim != len(shape) + 1 or array.shape[1:] != shape:
-                raise ValueError(f"field {name!r} has shape {array.shape}, expected {("batch", *shape)}")
+                raise ValueError(f"field {name!r} has shape {array.shape}, expected {('batch', *shape)}")
             if batch is None:
                 batch = array.shape[0]
             elif array.shape[0] != batch:
@@ -341,7 +341,8 @@ class PrioritizedReplay:
         td = np.asarray(td_errors, dtype=np.float64)
         if indices.ndim != 1 or indices.shape != generations.shape or indices.shape != td.shape:
             raise ValueError(
-                f"indices {indices.shape}, generations {generations.shape} and td_errors {td.shape} must be equal 1-D"
+                f"indices {indices.shape}, generations {generations.shape} and td_errors {td.shape}"
+                " must be 1-D and equally long"
             )
         if indices.size == 0:
             return 0
@@ -415,62 +416,66 @@ class PrioritizedReplay:
         file and FileNotFoundError for a missing one.
         """
         path = Path(path)
+        replay = cls(cfg, fields, seed=0)
         try:
             archive = np.load(path, allow_pickle=False)
             if not isinstance(archive, np.lib.npyio.NpzFile):
                 raise ValueError("a single .npy array, not an .npz archive")
+            # Arrays are read (and CRC-checked) one at a time straight into the buffer: no second full copy.
             with archive as npz:
-                meta = json.loads(str(npz["meta"][()]))
-                arrays = {name: npz[name] for name in npz.files if name != "meta"}
+                replay._restore(json.loads(str(npz["meta"][()])), npz)
         except FileNotFoundError:
             raise
-        except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
-            raise ReplayFileError(f"{path}: not a readable replay file ({type(exc).__name__}: {exc})") from None
-        replay = cls(cfg, fields, seed=0)
-        try:
-            replay._restore(meta, arrays)
+        except ReplayFileError as exc:
+            raise ReplayFileError(f"{path}: {exc}") from None
         except KeyError as exc:
             raise ReplayFileError(f"{path}: missing entry {exc}") from None
-        except (AttributeError, TypeError, ValueError) as exc:
-            raise ReplayFileError(f"{path}: {exc}") from None
+        except (OSError, EOFError, zipfile.BadZipFile, AttributeError, TypeError, ValueError) as exc:
+            raise ReplayFileError(f"{path}: not a valid replay file ({type(exc).__name__}: {exc})") from None
         return replay
 
-    def _restore(self, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+    def _restore(self, meta: dict[str, Any], arrays: Mapping[str, np.ndarray]) -> None:
         if meta.get("format") != _FORMAT or meta.get("version") != _FORMAT_VERSION:
-            raise ValueError(f"not a {_FORMAT} v{_FORMAT_VERSION} file (format {meta.get('format')!r} v{meta.get('version')!r})")
+            found = f"{meta.get('format')!r} v{meta.get('version')!r}"
+            raise ReplayFileError(f"not a {_FORMAT} v{_FORMAT_VERSION} file (found {found})")
         for key in ("capacity", "alpha", "priority_eps"):
             if meta[key] != getattr(self.cfg, key):
-                raise ValueError(f"saved with {key}={meta[key]!r}, but the config has {getattr(self.cfg, key)!r}")
+                raise ReplayFileError(f"saved with {key}={meta[key]!r}, but the config has {getattr(self.cfg, key)!r}")
         schema = {name: [list(shape), dtype.str] for name, (shape, dtype) in self.fields.items()}
         if meta["fields"] != schema:
-            raise ValueError(f"saved item schema {meta['fields']} differs from {schema}")
+            raise ReplayFileError(f"saved item schema {meta['fields']} differs from {schema}")
         capacity = self.cfg.capacity
         size, cursor = int(meta["size"]), int(meta["cursor"])
         if not (0 <= size <= capacity and 0 <= cursor < capacity and (size == capacity or cursor == size)):
-            raise ValueError(f"inconsistent size {size} / cursor {cursor} for capacity {capacity}")
+            raise ReplayFileError(f"inconsistent size {size} / cursor {cursor} for capacity {capacity}")
         priorities = arrays["priorities"]
         generations = arrays["generations"]
         if priorities.shape != (size,) or priorities.dtype != np.float64:
-            raise ValueError(f"priorities are {priorities.dtype}{priorities.shape}, expected float64({size},)")
+            raise ReplayFileError(f"priorities are {priorities.dtype}{priorities.shape}, expected float64({size},)")
         if not np.all(np.isfinite(priorities)) or (size and priorities.min() <= 0):
-            raise ValueError("priorities must be finite and > 0")
+            raise ReplayFileError("priorities must be finite and > 0")
         if generations.shape != (capacity,) or generations.dtype != np.int64:
-            raise ValueError(f"generations are {generations.dtype}{generations.shape}, expected int64({capacity},)")
+            found = f"{generations.dtype}{generations.shape}"
+            raise ReplayFileError(f"generations are {found}, expected int64({capacity},)")
         if np.any(generations[:size] < 1) or np.any(generations[size:] != 0):
-            raise ValueError("generation stamps do not match the filled slots")
+            raise ReplayFileError("generation stamps do not match the filled slots")
         for name, (shape, dtype) in self.fields.items():
             stored = arrays[f"item/{name}"]
             if stored.shape != (size, *shape) or stored.dtype != dtype:
-                raise ValueError(f"field {name!r} is {stored.dtype}{stored.shape}, expected {dtype}{(size, *shape)}")
+                found = f"{stored.dtype}{stored.shape}"
+                raise ReplayFileError(f"field {name!r} is {found}, expected {dtype}{(size, *shape)}")
             self._storage[name][:size] = stored
         state = meta["rng"]
         if state.get("bit_generator") != type(self._rng.bit_generator).__name__:
-            raise ValueError(f"RNG state is for {state.get('bit_generator')!r}")
+            raise ReplayFileError(f"RNG state is for {state.get('bit_generator')!r}")
         self._rng.bit_generator.state = state
         self._tree.update(np.arange(size), priorities)
         self._generations[:] = generations
         self._size, self._cursor = size, cursor
-        self._max_priority = float(meta["max_priority"])
+        max_priority = float(meta["max_priority"])
+        if not (np.isfinite(max_priority) and max_priority >= 0):
+            raise ReplayFileError(f"max_priority {max_priority} is not finite and >= 0")
+        self._max_priority = max_priority
         for counter in ("inserted", "sampled", "sample_calls", "stale_updates", "nonfinite_updates"):
             setattr(self, counter, int(meta[counter]))
 
@@ -481,8 +486,9 @@ class SamplesPerInsertLimiter:
     As in Reverb's ``SampleToInsertRatio``: sampling waits until ``min_size`` items have been inserted, and then
     ``diff = ratio * inserts - samples`` must stay within ``ratio * min_size +/- error_buffer``, i.e. samples
     track ``ratio * (inserts - min_size)`` within ``error_buffer``. The relative ``tolerance`` sets
-    ``error_buffer = tolerance * ratio * min_size`` (as Acme does), raised to at least ``max(1, ratio)`` so one
-    insert always buys ``ratio`` samples and the two sides can never both be blocked.
+    ``error_buffer = tolerance * ratio * min_size`` (as Acme does), raised to at least ``max(1, ratio)`` (Reverb's
+    minimum) so one insert always buys ``ratio`` samples. With batches, both sides can only be blocked at once if
+    ``2 * error_buffer < n_samples + ratio * n_inserts``; the learner never blocks inserts, so it never stalls.
 
     The learner keeps draining Zenoh whatever the limiter says (it never blocks the network thread, and drops
     nothing): it always calls :meth:`on_insert`, and pauses *updates* while :meth:`can_sample` is false.

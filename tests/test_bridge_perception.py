@@ -184,7 +184,8 @@ def _cloud_with(**changes):
         ({"fields": [PF("x", 0, 99, 1), PF("y", 4, PF.FLOAT32, 1), PF("z", 8, PF.FLOAT32, 1)]}, "unknown datatype"),
         ({"fields": [PF("x", 0, PF.FLOAT32, 1), PF("y", 4, PF.FLOAT32, 1), PF("z", 10, PF.FLOAT32, 1)]},
          "does not fit"),
-        ({"fields": [PF("x", 0, PF.FLOAT32, 1), PF("x", 4, PF.FLOAT32, 1), PF("z", 8, PF.FLOAT32, 1)]}, "twice"),
+        ({"fields": [PF("x", 0, PF.FLOAT32, 1), PF("y", 4, PF.FLOAT32, 1), PF("z", 8, PF.FLOAT32, 1),
+                     PF("x", 0, PF.FLOAT32, 1)]}, "twice"),
         ({"row_step": 100}, "row_step"),
         ({"point_step": 0}, "point_step"),
     ],
@@ -272,6 +273,7 @@ def test_twist_round_trips_both_ways():
 # ---------------------------------------------------------------------------------------------- PolyGen
 
 POSE = (3.0, -2.0, 2.3)
+BOX = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
 OBSTACLES = [
     np.array([[5.0, 0.0], [6.5, 0.2], [6.0, 1.5], [4.8, 1.2]]),
     np.array([[0.0, -6.0], [1.5, -5.5], [0.5, -4.5]]),
@@ -331,18 +333,21 @@ def test_height_band_drops_ground_and_overhang():
 
 def test_sensor_height_shifts_the_band():
     cloud = scene_cloud()
-    cloud[:, 2] -= 1.0  # the same scene seen from a sensor mounted 1 m up
-    assert polygen(cloud, POSE) == [] or len(polygen(cloud, POSE)) < len(OBSTACLES)
-    assert min(best_matches(polygen(cloud, POSE, PolyGenConfig(sensor_height=1.0)), OBSTACLES)) >= 0.9
+    cloud[:, 2] -= 1.0  # the same scene in the frame of a sensor mounted 1 m up
+    shifted = polygen(cloud, POSE)
+    assert best_matches(shifted, OBSTACLES)[1] == 0.0  # the 0.8 m box now lies below the band
+    assert max(best_matches(shifted, [OVERHANG[0]])) > 0.8  # and the canopy inside it
+    corrected = polygen(cloud, POSE, PolyGenConfig(sensor_height=1.0))
+    assert len(corrected) == len(OBSTACLES) and min(best_matches(corrected, OBSTACLES)) >= 0.9
 
 
 def test_range_limits():
-    found = polygen(scene_cloud(), POSE, PolyGenConfig(max_range=5.0))
-    near = [o for o in OBSTACLES if np.linalg.norm(o - np.array(POSE[:2]), axis=1).max() < 5.0]
-    far = [o for o in OBSTACLES if np.linalg.norm(o - np.array(POSE[:2]), axis=1).min() > 5.0]
-    assert near and far
-    assert min(best_matches(found, near)) >= 0.9 and max(best_matches(found, far)) == 0.0
-    body = np.array([[2.8, -2.2], [3.2, -2.2], [3.2, -1.8], [2.8, -1.8]])  # a box around the robot itself
+    near, far = BOX + [POSE[0] + 1.5, POSE[1]], BOX + [POSE[0] - 8.0, POSE[1] + 1.0]  # 1.5-2.9 m, 7-8.1 m away
+    cloud = sample_prism_cloud([(near, 0.0, 1.0), (far, 0.0, 1.0)], POSE, 6000, np.random.default_rng(2), 0.01)
+    near_only = best_matches(polygen(cloud, POSE, PolyGenConfig(max_range=5.0)), [near, far])
+    assert near_only[0] >= 0.9 and near_only[1] == 0.0
+    assert min(best_matches(polygen(cloud, POSE), [near, far])) >= 0.9
+    body = np.array([[2.8, -2.2], [3.2, -2.2], [3.2, -1.8], [2.8, -1.8]])  # returns from the robot's own body
     self_hits = sample_prism_cloud([(body, 0.0, 0.5)], POSE, 2000, np.random.default_rng(1), 0.0)
     assert polygen(self_hits, POSE) == []
     assert len(polygen(self_hits, POSE, PolyGenConfig(min_range=0.0))) == 1
@@ -350,7 +355,7 @@ def test_range_limits():
 
 def test_specks_and_gaps():
     rng = np.random.default_rng(4)
-    speck = np.array([[12.0, -9.0], [12.05, -9.0], [12.05, -8.95]])
+    speck = np.array([[8.0, -6.0], [8.05, -6.0], [8.05, -5.95]])
     cloud = sample_prism_cloud([(speck, 0.0, 1.0)], POSE, 40, rng, 0.0)
     assert polygen(cloud, POSE) == []  # one or two cells: below min_cluster_cells
     assert len(polygen(cloud, POSE, PolyGenConfig(min_cluster_cells=1))) == 1
@@ -437,9 +442,6 @@ def test_dilate_and_erode_match_window_reference():
 
 # ------------------------------------------------------------------------------------- persistence filter
 
-BOX = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
-
-
 def test_persistence_keeps_steady_obstacle_and_drops_one_frame_ghost():
     flt = PersistenceFilter(t_pers=3, window=5)
     ghost = BOX + [6.0, 6.0]
@@ -463,8 +465,8 @@ def test_persistence_bridges_short_occlusion_then_forgets():
 
 def test_persistence_matches_by_overlap_and_one_to_one():
     flt = PersistenceFilter(t_pers=3, window=5, match_distance=0.5, match_iou=0.3)
-    growing = [np.array([[0.0, 0.0], [w, 0.0], [w, 1.0], [0.0, 1.0]]) for w in (4.0, 5.0, 6.0)]
-    outputs = [flt.update([g]) for g in growing]  # centroid moves 0.5 m a frame, IoU stays >= 0.67
+    growing = [np.array([[0.0, 0.0], [w, 0.0], [w, 1.0], [0.0, 1.0]]) for w in (4.0, 5.5, 7.0)]
+    outputs = [flt.update([g]) for g in growing]  # centroid moves 0.75 m a frame, IoU stays >= 0.72
     assert [len(o) for o in outputs] == [0, 0, 1]
     flt = PersistenceFilter(t_pers=2, window=3)
     pair = [BOX, BOX + [1.2, 0.0]]

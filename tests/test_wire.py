@@ -139,6 +139,8 @@ def test_framing_failures() -> None:
     assert reason_of(pack([1, 2, 3])) == "not_map"
     assert reason_of(good, max_bytes=len(good) - 1) == "oversized"
     assert reason_of(good, max_batch=63) == "oversized"
+    with pytest.raises(WireError, match="bytes exceeds"):  # the default byte bound follows max_batch
+        wire.decode_transitions(good, history=3, max_batch=10)
     with pytest.raises(WireError) as info:
         wire.decode_transitions("text", history=3)  # type: ignore[arg-type]
     assert info.value.reason == "type"

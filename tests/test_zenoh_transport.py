@@ -190,7 +190,9 @@ def test_weights_latest_queryable(zcfg: ZenohConfig, sessions: tuple[zenoh.Sessi
         queryable.undeclare()
 
 
-def test_liveliness_tokens_appear_and_disappear(zcfg: ZenohConfig, sessions: tuple[zenoh.Session, zenoh.Session]) -> None:
+def test_liveliness_tokens_appear_and_disappear(
+    zcfg: ZenohConfig, sessions: tuple[zenoh.Session, zenoh.Session]
+) -> None:
     learner, actor = sessions
     keys = Keys(zcfg.namespace)
     already = actor.liveliness().declare_token(keys.alive_actor("early"))

@@ -125,7 +125,8 @@ def pointcloud_array(msg: Any) -> np.ndarray:
     """
     dtype = pointcloud_dtype(msg)
     height, width, row_step = int(msg.height), int(msg.width), int(msg.row_step)
-    data = np.asarray(msg.data, dtype=np.uint8)
+    raw = msg.data
+    data = np.frombuffer(raw, np.uint8) if isinstance(raw, (bytes, bytearray, memoryview)) else np.asarray(raw, np.uint8)
     if height < 0 or width < 0:
         raise ValueError(f"PointCloud2 has negative size {height} x {width}")
     if height == 0 or width == 0:
@@ -202,6 +203,9 @@ def make_pointcloud2(
         raise ValueError(f"{points.shape[0]} points do not fill {height} rows")
     width = points.shape[0] // height
     order = ">" if big_endian else "<"
+    unknown = [kind for _, _, kind in layout if np.dtype(kind).str[1:] not in _DATATYPE_OF_KIND]
+    if unknown:
+        raise ValueError(f"layout kinds {unknown} have no PointField datatype; use one of {sorted(_DATATYPE_OF_KIND)}")
     end = max(offset + np.dtype(kind).itemsize for _, offset, kind in layout)
     step = end if point_step is None else point_step
     dtype = np.dtype(

@@ -1,0 +1,214 @@
+"""Training actors: HavenNav episodes with epsilon-greedy DTQN subgoal choice, published to the learner.
+
+One `Actor` is one world stepped decision by decision. It builds transitions with the adder, stamps them
+with the weights version it acted with, buffers a bounded amount while the learner is away (dropping and
+counting the oldest beyond `max_buffered`), and keeps acting with its last weights whatever happens to the
+learner. The same class serves serial mode (a `LocalLink`) and distributed runs (a `ZenohActorLink`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+import signal
+import socket
+import threading
+import time
+import uuid
+from collections import deque
+
+import numpy as np
+import torch
+
+from actors.adder import SMDPAdder
+from actors.env import HavenNavEnv
+from actors.variable_client import VariableClient
+from common.config import ActorConfig, EnvConfig
+from actors.policies.haven import HavenPolicy
+from common.wire import TransitionBatch, encode_episode, encode_transitions
+
+log = logging.getLogger(__name__)
+
+
+def epsilon_at(cfg: ActorConfig, index: int, decisions: int) -> float:
+    """Linear decay from epsilon_start to epsilon_end, or the fixed Ape-X spread with --apex-spread."""
+    if cfg.apex_spread and cfg.num >= 2:
+        return 0.4 ** (1 + 7 * index / (cfg.num - 1))
+    frac = min(decisions / max(cfg.epsilon_decay, 1), 1.0)
+    return cfg.epsilon_start + frac * (cfg.epsilon_end - cfg.epsilon_start)
+
+
+def training_env_config(cfg: ActorConfig) -> EnvConfig:
+    world = dataclasses.replace(cfg.env.world, n_obstacles=cfg.train_obstacles, n_enemies=cfg.train_enemies)
+    return dataclasses.replace(cfg.env, world=world)
+
+
+def default_actor_id(index: int, base: str = "") -> str:
+    """A stable id: the configured base (or the host name) and the actor's index."""
+    base = base or socket.gethostname().split(".")[0] or "actor"
+    return f"{base}-{index}"
+
+
+class Actor:
+    def __init__(self, cfg: ActorConfig, index: int, link, actor_id: str | None = None):
+        self.cfg = cfg
+        self.index = index
+        self.link = link
+        self.actor_id = actor_id or default_actor_id(index, cfg.actor_id)
+        self.incarnation = uuid.uuid4().hex[:12]
+        self.rng = np.random.default_rng([cfg.seed, index, 0xAC7])
+        self.env = HavenNavEnv(training_env_config(cfg))
+        self.k = cfg.env.candidates.history
+        self.client = VariableClient(link, self.k)
+        self.adder = SMDPAdder(cfg.publish_batch)
+        self.outbox: deque[tuple[int, bytes]] = deque()
+        self.buffered = 0
+        self.dropped = 0
+        self.seq = 0
+        self.decisions = 0
+        self.episodes = 0
+        self.published = 0
+        self._obs = None
+        self._info = None
+        self._version_in_batch = 0
+
+    # -- acting ---------------------------------------------------------------------------------------
+    def _new_episode(self) -> None:
+        lo, hi = self.cfg.train_map_seeds
+        map_seed = int(self.rng.integers(lo, hi))
+        episode_seed = int(self.rng.integers(2**31))
+        self._obs, self._info = self.env.reset(options={"map_seed": map_seed, "episode_seed": episode_seed})
+        self._epsilon_sum = 0.0
+        self._decisions_in_episode = 0
+
+    def _choose(self, obs, info) -> tuple[int, float]:
+        eps = epsilon_at(self.cfg, self.index, self.decisions)
+        mask = obs["obs_mask"].astype(bool)
+        model = self.client.model
+        if model is None or self.rng.random() < eps:
+            return int(self.rng.choice(np.flatnonzero(mask))), eps
+        return HavenPolicy(model=model).select(obs, info), eps
+
+    def step(self) -> None:
+        """One high-level decision (and an episode start or end when due)."""
+        self.client.poll()
+        if self._obs is None:
+            self._new_episode()
+        obs, info = self._obs, self._info
+        action, eps = self._choose(obs, info)
+        next_obs, ret, terminated, truncated, info = self.env.step(action)
+        self.adder.add(obs, action, ret, info["discount"], next_obs, terminated, truncated)
+        self.decisions += 1
+        self._epsilon_sum += eps
+        self._decisions_in_episode += 1
+        if self.adder.ready():
+            self._flush_adder()
+        if terminated or truncated:
+            self._publish_episode(info["episode_metrics"])
+            self._obs = None
+        else:
+            self._obs, self._info = next_obs, info
+        self._send()
+
+    def _flush_adder(self) -> None:
+        batch = self.adder.pop(self.client.model)
+        tb = TransitionBatch(
+            actor=self.actor_id,
+            incarnation=self.incarnation,
+            seq=self.seq,
+            policy_version=max(self.client.version, 0),
+            **batch,
+        )
+        self.seq += 1
+        self.outbox.append((tb.size, encode_transitions(tb)))
+        self.buffered += tb.size
+        # Bounded: while the learner is away keep at most max_buffered transitions, the newest.
+        while self.buffered > self.cfg.max_buffered and len(self.outbox) > 1:
+            n, _ = self.outbox.popleft()
+            self.buffered -= n
+            self.dropped += n
+
+    def _send(self) -> None:
+        if not self.link.learner_alive():
+            return
+        while self.outbox:
+            n, payload = self.outbox.popleft()
+            self.buffered -= n
+            self.link.put_transitions(self.actor_id, payload)
+            self.published += n
+
+    def _publish_episode(self, m: dict[str, float]) -> None:
+        success = bool(m["success"])
+        summary = {
+            "actor": self.actor_id,
+            "episode": self.episodes,
+            "map_seed": self.env.world.map_seed,
+            "episode_seed": self.env.world.episode_seed,
+            "policy": "haven",
+            "policy_version": max(self.client.version, 0),
+            "epsilon": self._epsilon_sum / max(self._decisions_in_episode, 1),
+            "success": success,
+            "collision": bool(m["collision"]),
+            "path_length": m["path_length"],
+            "time_to_goal": m["time_to_goal"] if success else None,
+            "exposure": m["exposure"],
+            "min_clearance": m["min_clearance"],
+            "return": m["return"],
+            "steps": int(m["steps"]),
+            "decisions": int(m["decisions"]),
+        }
+        self.episodes += 1
+        if self.link.learner_alive():
+            self.link.put_episode(self.actor_id, encode_episode(summary))
+
+
+def _actor_process(cfg: ActorConfig, index: int) -> None:
+    """One actor process: its own Zenoh session, acting until SIGINT/SIGTERM."""
+    from common.link import ZenohActorLink
+    from common.wire import Keys
+    from common.zenoh_session import open_session
+
+    torch.set_num_threads(1)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    session = open_session(cfg.zenoh, "actor")
+    actor_id = default_actor_id(index, cfg.actor_id)
+    link = ZenohActorLink(session, Keys(cfg.zenoh.namespace), actor_id)
+    actor = Actor(cfg, index, link, actor_id)
+    last = time.monotonic()
+    try:
+        while not stop.is_set():
+            actor.step()
+            if time.monotonic() - last > 30:
+                last = time.monotonic()
+                log.info(
+                    "actor %s: %d decisions, %d episodes, weights v%d, published %d, buffered %d, dropped %d",
+                    actor_id, actor.decisions, actor.episodes, actor.client.version, actor.published,
+                    actor.buffered, actor.dropped,
+                )  # fmt: skip
+    finally:
+        link.close()
+        session.close()
+
+
+def run_actors(cfg: ActorConfig) -> int:
+    """`python -m actors` training mode: cfg.num actor processes (this process is actor 0)."""
+    import multiprocessing as mp
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    ctx = mp.get_context("spawn")
+    children = [ctx.Process(target=_actor_process, args=(cfg, i), daemon=True) for i in range(1, cfg.num)]
+    for child in children:
+        child.start()
+    try:
+        _actor_process(cfg, 0)
+    finally:
+        for child in children:
+            if child.is_alive():
+                os.kill(child.pid, signal.SIGTERM)
+        for child in children:
+            child.join(timeout=5)
+    return 0
+

@@ -1,0 +1,63 @@
+"""Atomic checkpoints: model, target, optimizer, counters, schedules and config in one torch file.
+
+Written to a temp file, fsynced, then renamed over `checkpoint.pt`, so a crash mid-write leaves the previous
+checkpoint intact. Loaded with `weights_only=True` (plain tensors, numbers, strings, lists and dicts only):
+nothing in a checkpoint is unpickled as code.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+FORMAT = "haven-checkpoint-v1"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, truncated, corrupt or of another format."""
+
+
+def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save({"format": FORMAT, **state}, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"no checkpoint at {path}")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for truncated or hostile files
+        raise CheckpointError(f"{path} is not a readable checkpoint ({type(exc).__name__}: {exc})") from None
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        raise CheckpointError(f"{path} is not a {FORMAT} file")
+    return state
+
+
+def load_dtqn(path: str | Path):
+    """The online DTQN of a learner checkpoint, rebuilt from the hyperparameters it carries, in eval mode."""
+    from common.model import DTQN, model_from_dict
+
+    state = load_checkpoint(path)
+    try:
+        cfg = model_from_dict(state["dqn"]["model"])
+        model = DTQN(cfg)
+        model.load_state_dict(state["dqn"]["online"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise CheckpointError(f"{path} holds no usable DTQN: {exc}") from None
+    return model.eval()

@@ -1,0 +1,1072 @@
+"""The run's MCAP log: every transition, episode summary and learner stat the learner accepts, and its reader.
+
+Layout. ``McapRecorder(run_dir)`` writes ``run_dir/log-0000.mcap``, ``log-0001.mcap``, ... (zstd chunks, full
+index and summary), starting after the highest index already there so a resumed run never overwrites, and
+rotating to the next file once one reaches ``max_bytes``. Three channels, all message encoding ``json`` with a
+``jsonschema`` schema, so Foxglove (and Lichtblick) show every field:
+
+- ``/transitions``: one message per transition (row of a batch), keyed like the SPEC section 4 batch:
+  ``actor``, ``incarnation``, ``seq``, ``policy_version``, ``batch_row`` and ``batch_size`` (where the row sat
+  in its batch), then one value per array field of ``TRANSITION_FIELDS``. Multi-dimensional rows become
+  lists of named objects because Foxglove's JSON Schema parser accepts no arrays of arrays: ``obs[c]`` is
+  candidate ``c``, ``obs[c].history[j].features`` its 16 features at history step ``j``.
+- ``/episodes``: one message per episode summary (``EPISODE_FIELDS``).
+- ``/stats``: learner scalars (any flat ``{name: number | bool | str}``); the schema lists the names seen first.
+
+Numbers. Floats are written as the shortest decimal that reads back to the same float32 (orjson), so f4
+arrays round-trip bit for bit; JSON has no NaN or infinity, so a non-finite float is written as ``null`` and
+read back as NaN (``time_to_goal`` of a failed episode is the expected case; non-finite transition values
+are counted in ``RecorderStats.nonfinite_values``). That ``null`` is the one place a message leaves its
+schema's letter: Foxglove rejects a schema whose field type is ``["number", "null"]``.
+
+Hot path. ``write_*`` validates and copies on the caller's thread (tens of microseconds per batch) and hands
+the work to one background thread, which JSON-encodes, compresses and writes. The hand-off queue is bounded:
+when it is full the caller blocks (backpressure, with a logged warning and ``RecorderStats.blocked_*``), so
+nothing is dropped. ``bench/log.py`` prints the figures behind this choice.
+
+Crash safety. Chunks end only between batches, and the file is flushed to the OS after every chunk and at
+least every ``flush_interval`` seconds, so after SIGKILL everything up to the last complete chunk is readable
+(``iter_log`` reads it; ``recover`` rewrites a clean, finalized file). Files are written in place rather
+than through a temp file because a crash must leave them readable under their own name.
+
+Signals. The recorder installs no signal handler; the learner owns them. Its SIGINT/SIGTERM handler should
+make the main loop stop and call ``close()`` (or leave the ``with`` block), which drains the queue, writes
+the summary and index and fsyncs. ``close()`` is also safe to call from a handler on the main thread, and an
+``atexit`` hook closes a recorder still open at interpreter exit.
+
+CLI: ``python -m learner.log info PATH...`` and ``python -m learner.log recover SRC DST``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import atexit
+import dataclasses
+import datetime
+import io
+import logging
+import numbers
+import os
+import queue
+import re
+import struct
+import sys
+import threading
+import time
+from collections.abc import Iterable, Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import orjson
+import zstandard
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
+from mcap.opcode import Opcode
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, Message, Schema
+from mcap.stream_reader import breakup_chunk
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
+
+log = logging.getLogger(__name__)
+
+MiB = 1 << 20
+TOPIC_TRANSITIONS = "/transitions"
+TOPIC_EPISODES = "/episodes"
+TOPIC_STATS = "/stats"
+LOG_FORMAT_VERSION = "1"
+_LIBRARY = f"haven learner.log v{LOG_FORMAT_VERSION}; {LIBRARY_IDENTIFIER}"
+_CHANNEL_METADATA = {"haven_log_version": LOG_FORMAT_VERSION}
+_MAGIC = b"\x89MCAP0\r\n"
+_FRAME = struct.Struct("<BQ")  # opcode, record length: the framing of every MCAP record
+_JSON_OPTIONS = orjson.OPT_SERIALIZE_NUMPY
+# What parsing untrusted bytes can raise, from mcap's record readers, zstd and numpy; caught per record.
+_PARSE_ERRORS = (McapError, ValueError, TypeError, KeyError, IndexError, struct.error, OverflowError,
+                 zstandard.ZstdError, MemoryError)
+
+
+class LogError(Exception):
+    """A log that cannot be read (missing, not MCAP) or a recorder whose writer thread failed."""
+
+
+class RecorderClosedError(RuntimeError):
+    """A write to a recorder after ``close()``."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ArrayField:
+    """One array of a transition batch: dtype, and the shape of one row as nested JSON."""
+
+    dtype: np.dtype
+    row_ndim: int
+    """Dimensions of one row (the batch axis removed)."""
+    levels: tuple[str, ...]
+    """Object keys that nest the inner dimensions (length ``row_ndim - 1``; empty for 0-D and 1-D rows)."""
+    description: str
+
+
+_F4, _U1, _I8 = np.dtype("<f4"), np.dtype("u1"), np.dtype("<i8")
+_OBS_LEVELS = ("history", "features")
+TRANSITION_FIELDS: dict[str, ArrayField] = {
+    "obs": ArrayField(_F4, 3, _OBS_LEVELS, "(C, k, 16) float32: obs[c].history[j].features of candidate c"),
+    "obs_mask": ArrayField(_U1, 1, (), "(C,) uint8: 1 where candidate c is valid"),
+    "pad_mask": ArrayField(_U1, 1, (), "(k,) uint8: 1 where history step j is padding"),
+    "action": ArrayField(_I8, 0, (), "int64: index of the chosen candidate"),
+    "reward": ArrayField(_F4, 0, (), "float32: SMDP return over the decision"),
+    "discount": ArrayField(_F4, 0, (), "float32: gamma^tau"),
+    "next_obs": ArrayField(_F4, 3, _OBS_LEVELS, "(C, k, 16) float32: features at the next decision"),
+    "next_obs_mask": ArrayField(_U1, 1, (), "(C,) uint8: validity at the next decision"),
+    "next_pad_mask": ArrayField(_U1, 1, (), "(k,) uint8: padding at the next decision"),
+    "terminal": ArrayField(_U1, 0, (), "uint8: 1 if the episode ended in a terminal state"),
+    "truncated": ArrayField(_U1, 0, (), "uint8: 1 if the episode was cut by the step cap"),
+    "priority": ArrayField(_F4, 0, (), "float32: initial replay priority from the actor"),
+}
+TRANSITION_METADATA: dict[str, type] = {"actor": str, "incarnation": str, "seq": int, "policy_version": int}
+"""Per-batch scalars of a transition batch, repeated in every row's message."""
+# next_* arrays must match the shape of their current-state twin; masks follow obs's C and k.
+_SAME_SHAPE = {"next_obs": "obs", "next_obs_mask": "obs_mask", "next_pad_mask": "pad_mask"}
+
+EPISODE_FIELDS: dict[str, type] = {
+    "actor": str, "episode": int, "map_seed": int, "episode_seed": int, "policy": str, "policy_version": int,
+    "epsilon": float, "success": bool, "collision": bool, "path_length": float, "time_to_goal": float,
+    "exposure": float, "min_clearance": float, "return": float, "steps": int, "decisions": int,
+}
+"""Keys an episode summary must have (SPEC section 4) and the type each is written as; extra scalar keys are
+kept. A float that is NaN (``time_to_goal`` of a failed episode) is written as JSON null."""
+
+_JSON_TYPES = {str: "string", int: "integer", float: "number", bool: "boolean"}
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Schemas
+
+def _schema_document(title: str, description: str, properties: dict[str, Any]) -> bytes:
+    return orjson.dumps({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": title,
+        "description": description,
+        "type": "object",
+        "properties": properties,
+        "required": list(properties),
+    })
+
+
+def _row_schema(field: ArrayField) -> dict[str, Any]:
+    leaf = {"type": "number" if field.dtype.kind == "f" else "integer"}
+    if field.row_ndim == 0:
+        return {**leaf, "description": field.description}
+    schema: dict[str, Any] = {"type": "array", "items": leaf}
+    for name in reversed(field.levels):
+        schema = {"type": "array", "items": {"type": "object", "properties": {name: schema}, "required": [name]}}
+    return {**schema, "description": field.description}
+
+
+def transition_schema() -> bytes:
+    """JSON Schema of one ``/transitions`` message."""
+    properties: dict[str, Any] = {name: {"type": _JSON_TYPES[tp]} for name, tp in TRANSITION_METADATA.items()}
+    properties["batch_row"] = {"type": "integer", "description": "row of this transition in its batch"}
+    properties["batch_size"] = {"type": "integer", "description": "rows of the batch it arrived in"}
+    properties.update({name: _row_schema(field) for name, field in TRANSITION_FIELDS.items()})
+    return _schema_document("haven.Transition", "One SMDP transition as the learner accepted it (SPEC 4).",
+                            properties)
+
+
+def episode_schema() -> bytes:
+    """JSON Schema of one ``/episodes`` message."""
+    properties: dict[str, Any] = {name: {"type": _JSON_TYPES[tp]} for name, tp in EPISODE_FIELDS.items()}
+    properties["time_to_goal"]["description"] = "s; null when the episode did not reach the goal"
+    return _schema_document("haven.Episode", "One finished episode (SPEC 4 and 5).", properties)
+
+
+def _stats_schema(fields: Mapping[str, str]) -> bytes:
+    return _schema_document("haven.LearnerStats", "Periodic learner scalars.",
+                            {name: {"type": tp} for name, tp in fields.items()})
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Validation and encoding
+
+@dataclasses.dataclass(frozen=True)
+class _Batch:
+    arrays: dict[str, np.ndarray]
+    metadata: dict[str, Any]
+
+    @property
+    def size(self) -> int:
+        return len(self.arrays["action"])
+
+
+def _validate_batch(batch: Mapping[str, Any]) -> _Batch:
+    """Check names, dtypes and shapes of a transition batch and take C-contiguous copies of its arrays."""
+    if not isinstance(batch, Mapping):
+        raise ValueError(f"a transition batch is a mapping of arrays, got {type(batch).__name__}")
+    missing = [k for k in (*TRANSITION_FIELDS, *TRANSITION_METADATA) if k not in batch]
+    if missing:
+        raise ValueError(f"transition batch lacks {', '.join(missing)}")
+    metadata: dict[str, Any] = {}
+    for name, tp in TRANSITION_METADATA.items():
+        value = batch[name]
+        if tp is int and isinstance(value, numbers.Integral) and not isinstance(value, bool):
+            metadata[name] = int(value)
+        elif tp is str and isinstance(value, str):
+            metadata[name] = value
+        else:
+            raise ValueError(f"transition batch {name!r} must be {tp.__name__}, got {value!r}")
+    arrays: dict[str, np.ndarray] = {}
+    for name, field in TRANSITION_FIELDS.items():
+        value = np.asarray(batch[name])
+        if not np.can_cast(value.dtype, field.dtype, "safe"):
+            raise ValueError(f"transition batch {name!r} has dtype {value.dtype}, expected {field.dtype}")
+        if value.ndim != field.row_ndim + 1 or 0 in value.shape[1:]:
+            raise ValueError(f"transition batch {name!r} has shape {value.shape}, expected "
+                             f"{field.row_ndim + 1} non-empty dimensions (batch first)")
+        arrays[name] = np.array(value, dtype=field.dtype, order="C", copy=True)
+    sizes = {len(a) for a in arrays.values()}
+    if len(sizes) != 1:
+        raise ValueError(f"transition batch arrays disagree on the batch size: {sorted(sizes)}")
+    obs = arrays["obs"].shape
+    expected = {"obs_mask": obs[:2], "pad_mask": (obs[0], obs[2])}
+    expected.update({twin: arrays[base].shape for twin, base in _SAME_SHAPE.items()})
+    for name, shape in expected.items():
+        if arrays[name].shape != shape:
+            raise ValueError(f"transition batch {name!r} has shape {arrays[name].shape}, expected {shape}")
+    return _Batch(arrays, metadata)
+
+
+def _nest(row: np.ndarray, levels: tuple[str, ...]) -> Any:
+    if not levels:
+        return row
+    return [{levels[0]: _nest(sub, levels[1:])} for sub in row]
+
+
+def _unnest(value: Any, levels: tuple[str, ...]) -> Any:
+    if not levels:
+        return value
+    return [_unnest(item[levels[0]], levels[1:]) for item in value]
+
+
+def _encode_rows(batch: _Batch) -> list[bytes]:
+    size = batch.size
+    rows = []
+    for i in range(size):
+        message: dict[str, Any] = {**batch.metadata, "batch_row": i, "batch_size": size}
+        for name, field in TRANSITION_FIELDS.items():
+            message[name] = _nest(batch.arrays[name][i], field.levels)
+        rows.append(orjson.dumps(message, option=_JSON_OPTIONS))
+    return rows
+
+
+def encode_transitions(batch: Mapping[str, Any]) -> list[bytes]:
+    """Validate a transition batch and return the ``/transitions`` JSON message of each of its rows.
+
+    ``batch`` holds the arrays of ``TRANSITION_FIELDS`` stacked on axis 0 (any dtype that casts safely to
+    the listed one) and the scalars of ``TRANSITION_METADATA``; a bad batch raises ValueError.
+    """
+    return _encode_rows(_validate_batch(batch))
+
+
+def _scalar(value: Any) -> Any:
+    return value.item() if isinstance(value, np.generic) else value
+
+
+def _encode_episode(summary: Mapping[str, Any]) -> bytes:
+    if not isinstance(summary, Mapping):
+        raise ValueError(f"an episode summary is a mapping, got {type(summary).__name__}")
+    missing = [k for k in EPISODE_FIELDS if k not in summary]
+    if missing:
+        raise ValueError(f"episode summary lacks {', '.join(missing)}")
+    message: dict[str, Any] = {}
+    for name, value in summary.items():
+        value = _scalar(value)
+        tp = EPISODE_FIELDS.get(name)
+        try:
+            if tp is None:
+                if not isinstance(value, (str, int, float, bool, type(None))):
+                    raise TypeError("extra keys must be scalars")
+            elif tp is str:
+                if not isinstance(value, str):
+                    raise TypeError("not a string")
+            elif tp is bool:
+                if value not in (0, 1):
+                    raise TypeError("not a boolean")
+                value = bool(value)
+            elif tp is int:
+                if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+                    raise TypeError("not an integer")
+            else:
+                value = float(value)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"episode summary {name!r} = {value!r}: {exc}") from None
+        message[name] = value
+    return orjson.dumps(message)
+
+
+def _encode_stats(stats: Mapping[str, Any]) -> tuple[bytes, dict[str, str]]:
+    if not isinstance(stats, Mapping):
+        raise ValueError(f"learner stats are a mapping, got {type(stats).__name__}")
+    message: dict[str, Any] = {}
+    types: dict[str, str] = {}
+    for name, value in stats.items():
+        value = _scalar(value)
+        if not isinstance(name, str) or not isinstance(value, (str, bool, numbers.Real)):
+            raise ValueError(f"learner stats must map names to numbers, booleans or strings; got {name!r}: "
+                             f"{value!r}")
+        message[name] = value
+        types[name] = "boolean" if isinstance(value, bool) else "string" if isinstance(value, str) else "number"
+    return orjson.dumps(message), types
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Writing
+
+@dataclasses.dataclass
+class RecorderStats:
+    """Counters of a recorder, updated as its writer thread works."""
+
+    transitions: int = 0
+    episodes: int = 0
+    stats: int = 0
+    files: int = 0
+    chunks: int = 0
+    bytes: int = 0
+    """Bytes handed to the OS so far, over every file."""
+    nonfinite_values: int = 0
+    """Non-finite floats in transitions (written as null, read back as NaN)."""
+    blocked_writes: int = 0
+    """Writes that found the queue full and waited (backpressure)."""
+    blocked_seconds: float = 0.0
+    dropped: int = 0
+    """Writes lost because ``close()`` ran in the middle of them (a signal handler); 0 otherwise."""
+
+
+class _LogFile:
+    """One MCAP file being written: an mcap Writer that leaves chunk boundaries to us."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self._stream = open(path, "xb")  # never clobber an existing log
+        # The Writer would close chunks by size in mid-batch; a limit it never reaches leaves that to flush().
+        self._writer = Writer(self._stream, chunk_size=1 << 62, compression=CompressionType.ZSTD)
+        self._writer.start(library=_LIBRARY)
+        self._stream.flush()
+        self._channels: dict[str, int] = {}
+        self.pending = 0
+        """Message bytes not yet in a written chunk."""
+
+    def channel(self, topic: str, schema_name: str, schema: bytes) -> int:
+        if topic not in self._channels:
+            schema_id = self._writer.register_schema(schema_name, SchemaEncoding.JSONSchema, schema)
+            self._channels[topic] = self._writer.register_channel(
+                topic, MessageEncoding.JSON, schema_id, dict(_CHANNEL_METADATA))
+        return self._channels[topic]
+
+    def has_channel(self, topic: str) -> bool:
+        return topic in self._channels
+
+    def add(self, channel_id: int, data: bytes, log_time: int, sequence: int) -> None:
+        self._writer.add_message(channel_id, log_time, data, log_time, sequence)
+        self.pending += len(data)
+
+    def flush_chunk(self) -> bool:
+        """Write the open chunk, if any, and flush the file to the OS; True if a chunk was written."""
+        if not self.pending:
+            return False
+        self._writer.flush()
+        self.pending = 0
+        return True
+
+    @property
+    def size(self) -> int:
+        return self._stream.tell()
+
+    def finish(self) -> None:
+        """Write the last chunk, the summary and the footer; fsync and close."""
+        self._writer.finish()
+        self._stream.flush()
+        os.fsync(self._stream.fileno())
+        self._stream.close()
+
+    def abandon(self) -> None:
+        """Close without finalizing (after a failure): the file stays readable to its last chunk."""
+        try:
+            self._stream.close()
+        except OSError:
+            pass
+
+
+_LOG_NAME = re.compile(r"^(?P<prefix>.+)-(?P<index>\d+)\.mcap$")
+
+
+def _indexed_logs(run_dir: Path, prefix: str) -> list[tuple[int, Path]]:
+    found = []
+    for path in run_dir.iterdir():
+        match = _LOG_NAME.match(path.name)
+        if match and match["prefix"] == prefix and path.is_file():
+            found.append((int(match["index"]), path))
+    return sorted(found)
+
+
+class McapRecorder:
+    """Writes transitions, episode summaries and learner stats of a run to rotating MCAP files.
+
+    ``McapRecorder(run_dir)`` creates ``run_dir`` if needed and writes ``{prefix}-NNNN.mcap`` there, starting
+    after the highest existing index. Each ``write_*`` validates its input on the calling thread (bad input
+    raises ValueError), then queues it for the writer thread; a full queue blocks the caller rather than drop
+    anything. Safe to call from several threads. ``close()`` (or leaving a ``with`` block) finalizes the last
+    file; a write after it raises RecorderClosedError. A failure of the writer thread (disk full, say) is
+    raised as LogError by the next call.
+
+    Args:
+        run_dir: directory of the log files.
+        prefix: file name prefix.
+        max_bytes: a file is finished and the next one started once it reaches this size; it overshoots by
+            at most one queued item plus its summary.
+        chunk_size: uncompressed bytes of messages per chunk (chunks end between batches, so a chunk holds
+            whole batches); smaller chunks lose less in a crash and compress a little worse.
+        queue_size: items (batches, episodes, stats) the writer thread may lag behind.
+        flush_interval: seconds after which a partly filled chunk is written anyway, bounding what a crash
+            loses when data arrives slowly.
+    """
+
+    def __init__(self, run_dir: str | os.PathLike[str], *, prefix: str = "log", max_bytes: int = 256 * MiB,
+                 chunk_size: int = 1 * MiB, queue_size: int = 256, flush_interval: float = 5.0):
+        if chunk_size <= 0 or max_bytes < chunk_size:
+            raise ValueError(f"need 0 < chunk_size <= max_bytes, got {chunk_size} and {max_bytes}")
+        if queue_size < 1 or not flush_interval > 0:
+            raise ValueError(f"need queue_size >= 1 and flush_interval > 0, got {queue_size}, {flush_interval}")
+        if not prefix or "/" in prefix or os.sep in prefix:
+            raise ValueError(f"prefix must be a plain file name part, got {prefix!r}")
+        self.run_dir = Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.prefix = prefix
+        self.max_bytes = max_bytes
+        self.chunk_size = chunk_size
+        self.flush_interval = flush_interval
+        self.stats = RecorderStats()
+        existing = _indexed_logs(self.run_dir, prefix)
+        self._next_index = existing[-1][0] + 1 if existing else 0
+        self._paths: list[Path] = []
+        self._stats_fields: dict[str, str] = {}
+        self._sequence = {TOPIC_TRANSITIONS: 0, TOPIC_EPISODES: 0, TOPIC_STATS: 0}
+        self._finished_bytes = 0
+        self._file = self._open_next()  # opened here so a bad run_dir fails in the constructor
+        self._last_flush = time.monotonic()
+        self._queue: queue.Queue[tuple[Any, ...]] = queue.Queue(maxsize=queue_size)
+        self._lock = threading.RLock()  # reentrant: close() may run in a signal handler inside a write
+        self._closed = False
+        self._error: BaseException | None = None
+        self._last_block_warning = -float("inf")
+        self._thread = threading.Thread(target=self._run, name="mcap-recorder", daemon=True)
+        self._thread.start()
+        atexit.register(self.close)
+
+    # -- caller side ------------------------------------------------------------------------------------
+
+    @property
+    def paths(self) -> list[Path]:
+        """Files written so far, the open one last."""
+        return list(self._paths)
+
+    def write_transitions(self, batch: Mapping[str, Any], log_time_ns: int | None = None) -> None:
+        """Queue a transition batch (keys of ``TRANSITION_FIELDS`` and ``TRANSITION_METADATA``, SPEC 4).
+
+        The arrays are copied, so the caller may reuse them. ``log_time_ns`` defaults to now (Unix ns).
+        """
+        validated = _validate_batch(batch)
+        self._put(("transitions", validated, _now(log_time_ns)))
+
+    def write_episode(self, summary: Mapping[str, Any], log_time_ns: int | None = None) -> None:
+        """Queue an episode summary (keys of ``EPISODE_FIELDS``; extra scalar keys are kept)."""
+        self._put(("episode", _encode_episode(summary), _now(log_time_ns)))
+
+    def write_stats(self, stats: Mapping[str, Any], log_time_ns: int | None = None) -> None:
+        """Queue a flat dict of learner scalars (numbers, booleans or strings)."""
+        self._put(("stats", *_encode_stats(stats), _now(log_time_ns)))
+
+    def flush(self) -> None:
+        """Block until everything queued so far is in a written chunk, handed to the OS."""
+        done = threading.Event()
+        self._put(("flush", done))
+        while not done.wait(0.5):
+            self._raise_if_failed()
+
+    def close(self) -> None:
+        """Write what is queued, finalize the open file (summary, index, footer) and stop; idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            atexit.unregister(self.close)
+            if self._error is None:
+                self._enqueue(("close",))
+        self._thread.join()
+        self._raise_if_failed()
+
+    def __enter__(self) -> McapRecorder:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    def _put(self, item: tuple[Any, ...]) -> None:
+        with self._lock:
+            if self._closed:
+                raise RecorderClosedError("the MCAP recorder is closed")
+            self._raise_if_failed()
+            self._enqueue(item)
+            if self._closed:  # close() ran inside this write (a signal handler): the writer may be gone
+                self.stats.dropped += 1
+                log.warning("a write interrupted by McapRecorder.close() was not recorded")
+
+    def _enqueue(self, item: tuple[Any, ...]) -> None:
+        try:
+            self._queue.put_nowait(item)
+            return
+        except queue.Full:
+            pass
+        started = time.monotonic()
+        self.stats.blocked_writes += 1
+        if started - self._last_block_warning > 60.0:
+            self._last_block_warning = started
+            log.warning("MCAP recorder queue is full (%d items): the writer lags, blocking the caller",
+                        self._queue.maxsize)
+        while True:
+            try:
+                self._queue.put(item, timeout=0.5)
+                break
+            except queue.Full:
+                self._raise_if_failed()
+        self.stats.blocked_seconds += time.monotonic() - started
+
+    def _raise_if_failed(self) -> None:
+        if self._error is not None:
+            raise LogError(f"the MCAP writer thread failed: {self._error!r}") from self._error
+
+    # -- writer thread ----------------------------------------------------------------------------------
+
+    def _run(self) -> None:
+        try:
+            while True:
+                try:
+                    item = self._queue.get(timeout=self.flush_interval)
+                except queue.Empty:
+                    self._flush_chunk()
+                    continue
+                kind = item[0]
+                if kind == "close":
+                    break
+                if kind == "flush":
+                    self._flush_chunk()
+                    item[1].set()
+                    continue
+                self._write_item(item)
+                if self._file.pending >= self.chunk_size or (
+                        time.monotonic() - self._last_flush >= self.flush_interval):
+                    self._flush_chunk()
+                if self._file.size + self._file.pending >= self.max_bytes:
+                    self._finish_file()
+                    self._file = self._open_next()
+            self._finish_file()
+        except BaseException as exc:  # noqa: BLE001 - reported to the caller by the next write or close
+            self._error = exc
+            log.error("MCAP writer thread failed; %s stays readable to its last chunk", self._file.path,
+                      exc_info=exc)
+            self._file.abandon()
+
+    def _write_item(self, item: tuple[Any, ...]) -> None:
+        kind, *payload, log_time = item
+        if kind == "transitions":
+            batch: _Batch = payload[0]
+            channel = self._file.channel(TOPIC_TRANSITIONS, "haven.Transition", transition_schema())
+            for data in _encode_rows(batch):
+                self._add(channel, TOPIC_TRANSITIONS, data, log_time)
+            self.stats.transitions += batch.size
+            self.stats.nonfinite_values += sum(
+                int(np.count_nonzero(~np.isfinite(a))) for a in batch.arrays.values() if a.dtype.kind == "f")
+        elif kind == "episode":
+            channel = self._file.channel(TOPIC_EPISODES, "haven.Episode", episode_schema())
+            self._add(channel, TOPIC_EPISODES, payload[0], log_time)
+            self.stats.episodes += 1
+        else:
+            data, types = payload
+            for name, tp in types.items():
+                self._stats_fields.setdefault(name, tp)
+            channel = self._file.channel(TOPIC_STATS, "haven.LearnerStats", _stats_schema(self._stats_fields))
+            self._add(channel, TOPIC_STATS, data, log_time)
+            self.stats.stats += 1
+
+    def _add(self, channel: int, topic: str, data: bytes, log_time: int) -> None:
+        self._file.add(channel, data, log_time, self._sequence[topic])
+        self._sequence[topic] += 1
+
+    def _flush_chunk(self) -> None:
+        if self._file.flush_chunk():
+            self.stats.chunks += 1
+            self.stats.bytes = self._finished_bytes + self._file.size
+        self._last_flush = time.monotonic()
+
+    def _open_next(self) -> _LogFile:
+        path = self.run_dir / f"{self.prefix}-{self._next_index:04d}.mcap"
+        self._next_index += 1
+        log_file = _LogFile(path)
+        self._paths.append(path)
+        self.stats.files += 1
+        return log_file
+
+    def _finish_file(self) -> None:
+        if self._file.pending:
+            self.stats.chunks += 1
+        self._file.finish()
+        self._finished_bytes += self._file.path.stat().st_size
+        self.stats.bytes = self._finished_bytes
+
+
+def _now(log_time_ns: int | None) -> int:
+    if log_time_ns is None:
+        return time.time_ns()
+    if isinstance(log_time_ns, bool) or not isinstance(log_time_ns, numbers.Integral) or log_time_ns < 0:
+        raise ValueError(f"log_time_ns must be a non-negative integer (ns), got {log_time_ns!r}")
+    return int(log_time_ns)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Reading
+
+@dataclasses.dataclass(frozen=True)
+class Record:
+    """One decoded log entry.
+
+    ``kind`` is 'transitions' (``data`` is a batch like the one written: arrays of ``TRANSITION_FIELDS`` in
+    their dtypes, stacked on axis 0, plus ``TRANSITION_METADATA``), 'episode' or 'stats' (flat dicts; null
+    floats read back as NaN). ``log_time`` is in ns; ``path`` is the file it came from.
+    """
+
+    kind: str
+    data: dict[str, Any]
+    log_time: int
+    path: Path
+
+
+@dataclasses.dataclass
+class ReadReport:
+    """What a read found: which files were finalized, and what could not be read."""
+
+    files: list[Path] = dataclasses.field(default_factory=list)
+    finalized: list[Path] = dataclasses.field(default_factory=list)
+    """Files with a summary, footer and closing magic."""
+    bytes_total: int = 0
+    bytes_unreadable: int = 0
+    """Bytes of incomplete trailing records (a crash) and of complete records that failed to parse."""
+    corrupt_records: int = 0
+    """Complete records that failed to parse (a CRC mismatch, say); reading goes on after them."""
+    messages: int = 0
+    """MCAP messages read."""
+    skipped_messages: int = 0
+    """Messages that could not be decoded (unknown channel or topic, malformed JSON)."""
+    partial_batches: int = 0
+    """Transition batches read back with fewer rows than written."""
+    records: int = 0
+    """Records yielded."""
+
+    @property
+    def unfinalized(self) -> list[Path]:
+        return [p for p in self.files if p not in self.finalized]
+
+    @property
+    def clean(self) -> bool:
+        """Every file finalized and every byte and message read."""
+        return not (self.unfinalized or self.bytes_unreadable or self.skipped_messages or self.partial_batches)
+
+    def summary(self) -> str:
+        text = (f"{len(self.files)} file(s), {len(self.finalized)} finalized; {self.records} records from "
+                f"{self.messages} messages")
+        if not self.clean:
+            text += (f"; {self.bytes_unreadable} of {self.bytes_total} bytes unreadable "
+                     f"({self.corrupt_records} corrupt records), {self.skipped_messages} messages skipped, "
+                     f"{self.partial_batches} partial batches")
+        return text
+
+
+def log_files(source: str | os.PathLike[str] | Iterable[str | os.PathLike[str]], prefix: str = "log"
+              ) -> list[Path]:
+    """The MCAP files of ``source``: a file, a run directory (its ``{prefix}-NNNN.mcap`` in index order)
+    or an iterable of either. A missing path or a directory without logs raises LogError."""
+    items = [source] if isinstance(source, (str, os.PathLike)) else list(source)
+    paths: list[Path] = []
+    for item in items:
+        path = Path(item)
+        if path.is_dir():
+            found = [p for _, p in _indexed_logs(path, prefix)]
+            if not found:
+                raise LogError(f"{path}: no {prefix}-NNNN.mcap files in this directory")
+            paths.extend(found)
+        elif path.is_file():
+            paths.append(path)
+        else:
+            raise LogError(f"{path}: no such file or directory")
+    return paths
+
+
+def _records_of(opcode: int, body: bytes) -> list[Schema | Channel | Message]:
+    """Schemas, channels and messages in one complete data-section record (a chunk or a bare record)."""
+    stream = ReadDataStream(io.BytesIO(body))
+    if opcode == Opcode.CHUNK:
+        return [r for r in breakup_chunk(Chunk.read(stream), validate_crc=True)
+                if isinstance(r, (Schema, Channel, Message))]
+    if opcode == Opcode.SCHEMA:
+        return [Schema.read(stream)]
+    if opcode == Opcode.CHANNEL:
+        return [Channel.read(stream)]
+    if opcode == Opcode.MESSAGE:
+        return [Message.read(stream, len(body))]
+    return []  # header, metadata, attachments, message indexes: nothing to decode
+
+
+def _scan(path: Path, report: ReadReport) -> Iterator[tuple[Channel, Message]]:
+    """The messages of one MCAP file in file order, from a linear scan that stops at the last complete
+    record (so a file cut by a crash reads to its last complete chunk) and steps over corrupt records."""
+    with open(path, "rb") as f:
+        size = os.fstat(f.fileno()).st_size
+        head = f.read(len(_MAGIC))
+        if head != _MAGIC[: len(head)] or not head:
+            raise LogError(f"{path}: not an MCAP file (it does not start with the MCAP magic)")
+        report.bytes_total += size
+        schemas: dict[int, Schema] = {}
+        channels: dict[int, Channel] = {}
+        position = len(head)
+        in_summary = False
+        while True:
+            frame = f.read(_FRAME.size)
+            if len(frame) < _FRAME.size:
+                break
+            opcode, length = _FRAME.unpack(frame)
+            if length > size - position - _FRAME.size:  # runs past the end: cut mid-write, or garbage
+                break
+            body = f.read(length)
+            position += _FRAME.size + length
+            if opcode == Opcode.FOOTER:
+                if f.read(len(_MAGIC)) == _MAGIC and position + len(_MAGIC) == size:
+                    report.finalized.append(path)
+                    position = size
+                break
+            if opcode == Opcode.DATA_END:
+                in_summary = True  # the summary repeats schemas and channels: nothing new to read
+            if in_summary:
+                continue
+            try:
+                records = _records_of(opcode, body)
+            except _PARSE_ERRORS:
+                report.corrupt_records += 1
+                report.bytes_unreadable += _FRAME.size + length
+                continue
+            for record in records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif record.channel_id in channels:
+                    yield channels[record.channel_id], record
+                else:
+                    report.messages += 1
+                    report.skipped_messages += 1
+        report.bytes_unreadable += size - position
+
+
+def _decode_transition_row(data: bytes) -> tuple[tuple[Any, ...], int, dict[str, np.ndarray]]:
+    message = orjson.loads(data)
+    key = tuple(tp(message[name]) for name, tp in TRANSITION_METADATA.items()) + (int(message["batch_size"]),)
+    row = {}
+    for name, field in TRANSITION_FIELDS.items():
+        value = np.asarray(_unnest(message[name], field.levels), dtype=field.dtype)
+        if value.ndim != field.row_ndim:
+            raise ValueError(f"{name} has {value.ndim} dimensions, expected {field.row_ndim}")
+        row[name] = value
+    return key, int(message["batch_row"]), row
+
+
+def _decode_flat(data: bytes, float_keys: Iterable[str]) -> dict[str, Any]:
+    message = orjson.loads(data)
+    if not isinstance(message, dict):
+        raise ValueError("expected a JSON object")
+    for name in float_keys:
+        if name in message:
+            message[name] = float("nan") if message[name] is None else float(message[name])
+    return message
+
+
+_EPISODE_FLOATS = [name for name, tp in EPISODE_FIELDS.items() if tp is float]
+
+
+class _BatchAssembler:
+    """Regroups consecutive row messages into the batches they were written as."""
+
+    def __init__(self, report: ReadReport):
+        self._report = report
+        self._key: tuple[Any, ...] | None = None
+        self._rows: list[dict[str, np.ndarray]] = []
+        self._log_time = 0
+        self._path = Path()
+
+    def add(self, key: tuple[Any, ...], index: int, row: dict[str, np.ndarray], log_time: int,
+            path: Path) -> Iterator[Record]:
+        if self._rows and (key, index, log_time, path) != (self._key, len(self._rows), self._log_time,
+                                                          self._path):
+            yield from self.finish()
+        if index != len(self._rows):  # the batch's first rows are missing
+            self._report.partial_batches += 1 if index else 0
+        self._key, self._log_time, self._path = key, log_time, path
+        self._rows.append(row)
+        if len(self._rows) == key[-1]:
+            yield from self.finish(complete=True)
+
+    def finish(self, complete: bool = False) -> Iterator[Record]:
+        if not self._rows:
+            return
+        rows, self._rows = self._rows, []
+        if not complete:
+            self._report.partial_batches += 1
+        assert self._key is not None
+        try:
+            batch: dict[str, Any] = {name: np.stack([r[name] for r in rows]) for name in TRANSITION_FIELDS}
+        except ValueError:  # rows of one batch that disagree in shape: corrupt
+            self._report.skipped_messages += len(rows)
+            return
+        batch.update(zip(TRANSITION_METADATA, self._key[:-1]))
+        self._report.records += 1
+        yield Record("transitions", batch, self._log_time, self._path)
+
+
+_KINDS = {TOPIC_TRANSITIONS: "transitions", TOPIC_EPISODES: "episode", TOPIC_STATS: "stats"}
+
+
+def iter_log(source: str | os.PathLike[str] | Iterable[str | os.PathLike[str]], *,
+             kinds: Iterable[str] | None = None, report: ReadReport | None = None) -> Iterator[Record]:
+    """Read a log back as Records, in the order written.
+
+    ``source`` is a file, a run directory or a list of them (see ``log_files``). Finalized files and files
+    cut by a crash both read without raising, up to the last complete chunk; pass a ``ReadReport`` to learn
+    what was unreadable (it is also logged as a warning). ``kinds`` keeps only some of 'transitions',
+    'episode' and 'stats'. A path that is missing or not MCAP raises LogError.
+    """
+    wanted = set(_KINDS.values()) if kinds is None else set(kinds)
+    if not wanted <= set(_KINDS.values()):
+        raise ValueError(f"unknown kinds {sorted(wanted - set(_KINDS.values()))}")
+    report = ReadReport() if report is None else report
+    paths = log_files(source)
+    report.files.extend(paths)
+    batches = _BatchAssembler(report)
+    for path in paths:
+        for channel, message in _scan(path, report):
+            report.messages += 1
+            kind = _KINDS.get(channel.topic)
+            if kind is None or channel.message_encoding != MessageEncoding.JSON:
+                report.skipped_messages += 1
+                continue
+            if kind not in wanted:
+                continue
+            try:
+                if kind == "transitions":
+                    key, index, row = _decode_transition_row(message.data)
+                else:
+                    data = _decode_flat(message.data, _EPISODE_FLOATS if kind == "episode" else ())
+            except (*_PARSE_ERRORS, orjson.JSONDecodeError):
+                report.skipped_messages += 1
+                continue
+            if kind == "transitions":
+                yield from batches.add(key, index, row, message.log_time, path)
+                continue
+            yield from batches.finish()
+            if kind == "stats":
+                data = {k: float("nan") if v is None else v for k, v in data.items()}
+            report.records += 1
+            yield Record(kind, data, message.log_time, path)
+        yield from batches.finish()  # a batch never spans files
+    if not report.clean:
+        log.warning("MCAP log read: %s", report.summary())
+
+
+def iter_transitions(source: str | os.PathLike[str] | Iterable[str | os.PathLike[str]], *,
+                     report: ReadReport | None = None) -> Iterator[dict[str, Any]]:
+    """The transition batches of a log, as written (for offline training); see ``iter_log``."""
+    for record in iter_log(source, kinds=("transitions",), report=report):
+        yield record.data
+
+
+def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str], *, overwrite: bool = False
+            ) -> ReadReport:
+    """Rewrite the readable part of ``src`` (a file cut by a crash, say) as a clean, finalized ``dst``.
+
+    Every schema, channel and message up to the last complete chunk is copied unchanged; ``dst`` appears
+    atomically. Returns the report of reading ``src``. Raises LogError if ``src`` is not MCAP or ``dst``
+    exists (unless ``overwrite``).
+    """
+    src, dst = Path(src), Path(dst)
+    if not src.is_file():
+        raise LogError(f"{src}: no such file")
+    if dst.exists() and not overwrite:
+        raise LogError(f"{dst} exists; pass overwrite=True (--force) to replace it")
+    report = ReadReport(files=[src])
+    tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as stream:
+            writer = Writer(stream, compression=CompressionType.ZSTD)
+            writer.start(library=_LIBRARY)
+            channel_ids: dict[int, int] = {}
+            schema_ids: dict[int, int] = {}
+            for channel, message in _scan(src, report):
+                report.messages += 1
+                if channel.id not in channel_ids:
+                    channel_ids[channel.id] = _copy_channel(writer, channel, schema_ids, src)
+                writer.add_message(channel_ids[channel.id], message.log_time, message.data,
+                                   message.publish_time, message.sequence)
+                report.records += 1
+            writer.finish()
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(tmp, dst)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return report
+
+
+def _copy_channel(writer: Writer, channel: Channel, schema_ids: dict[int, int], src: Path) -> int:
+    # Schemas travel with their channel: _scan only yields messages of channels it has read.
+    schema_id = 0
+    if channel.schema_id:
+        if channel.schema_id not in schema_ids:
+            schema = _schema_of(src, channel.schema_id)
+            schema_ids[channel.schema_id] = (
+                writer.register_schema(schema.name, schema.encoding, schema.data) if schema else 0)
+        schema_id = schema_ids[channel.schema_id]
+    return writer.register_channel(channel.topic, channel.message_encoding, schema_id, channel.metadata)
+
+
+def _schema_of(src: Path, schema_id: int) -> Schema | None:
+    """The schema record ``schema_id`` of a file, from its first complete records."""
+    with open(src, "rb") as f:
+        f.seek(len(_MAGIC))
+        size = os.fstat(f.fileno()).st_size
+        position = len(_MAGIC)
+        while (frame := f.read(_FRAME.size)) and len(frame) == _FRAME.size:
+            opcode, length = _FRAME.unpack(frame)
+            if length > size - position - _FRAME.size or opcode == Opcode.DATA_END:
+                return None
+            body = f.read(length)
+            position += _FRAME.size + length
+            try:
+                records = _records_of(opcode, body)
+            except _PARSE_ERRORS:
+                continue
+            for record in records:
+                if isinstance(record, Schema) and record.id == schema_id:
+                    return record
+    return None
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Command line
+
+@dataclasses.dataclass
+class _FileInfo:
+    path: Path
+    size: int
+    finalized: bool
+    unreadable: int
+    counts: dict[str, int]
+    start: int | None
+    end: int | None
+
+
+def _file_info(path: Path) -> _FileInfo:
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        if size >= 2 * len(_MAGIC):
+            f.seek(-len(_MAGIC), os.SEEK_END)
+            if f.read() == _MAGIC:
+                try:  # a finalized file: its summary has the counts, no need to decompress
+                    f.seek(0)
+                    summary = make_reader(f).get_summary()
+                except _PARSE_ERRORS:
+                    summary = None
+                if summary is not None and summary.statistics is not None:
+                    stats = summary.statistics
+                    counts = {summary.channels[cid].topic: n for cid, n in stats.channel_message_counts.items()
+                              if cid in summary.channels}
+                    has_messages = stats.message_count > 0
+                    return _FileInfo(path, size, True, 0, counts, stats.message_start_time if has_messages
+                                     else None, stats.message_end_time if has_messages else None)
+    report = ReadReport(files=[path])
+    counts: dict[str, int] = {}
+    start = end = None
+    for channel, message in _scan(path, report):
+        counts[channel.topic] = counts.get(channel.topic, 0) + 1
+        start = message.log_time if start is None else min(start, message.log_time)
+        end = message.log_time if end is None else max(end, message.log_time)
+    return _FileInfo(path, size, path in report.finalized, report.bytes_unreadable, counts, start, end)
+
+
+def _human_bytes(n: int) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024  # type: ignore[assignment]
+    raise AssertionError("unreachable")
+
+
+def _utc(ns: int) -> str:
+    return datetime.datetime.fromtimestamp(ns / 1e9, tz=datetime.timezone.utc).isoformat(timespec="milliseconds")
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    infos = [_file_info(p) for p in log_files(args.paths)]
+    totals: dict[str, int] = {}
+    for info in infos:
+        state = "finalized" if info.finalized else (
+            f"NOT finalized, {_human_bytes(info.unreadable)} unreadable (recover it)" if info.unreadable
+            else "NOT finalized (recover it)")
+        print(f"{info.path}  {_human_bytes(info.size)}  {state}")
+        for topic, n in info.counts.items():
+            totals[topic] = totals.get(topic, 0) + n
+    print("channel        messages")
+    for topic in sorted(totals):
+        print(f"{topic:<14} {totals[topic]}")
+    starts = [i.start for i in infos if i.start is not None]
+    ends = [i.end for i in infos if i.end is not None]
+    if starts:
+        print(f"time range     {_utc(min(starts))} .. {_utc(max(ends))} ({(max(ends) - min(starts)) / 1e9:.3f} s)")
+    else:
+        print("time range     (no messages)")
+    return 0
+
+
+def _cmd_recover(args: argparse.Namespace) -> int:
+    report = recover(args.src, args.dst, overwrite=args.force)
+    print(f"wrote {args.dst}: {report.records} messages; {report.bytes_unreadable} bytes of {args.src} were "
+          f"unreadable ({report.corrupt_records} corrupt records)")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m learner.log {info,recover}``; returns the exit status (1 on an unreadable input)."""
+    parser = argparse.ArgumentParser(prog="python -m learner.log", description="Inspect and repair HAVEN's "
+                                     "MCAP logs.")
+    commands = parser.add_subparsers(dest="command", required=True)
+    info = commands.add_parser("info", help="files, per-channel message counts and time range")
+    info.add_argument("paths", nargs="+", help="MCAP files or run directories")
+    info.set_defaults(run=_cmd_info)
+    rec = commands.add_parser("recover", help="rewrite a crashed (truncated) file as a clean, finalized one")
+    rec.add_argument("src", help="the damaged MCAP file")
+    rec.add_argument("dst", help="where to write the clean file")
+    rec.add_argument("--force", action="store_true", help="replace DST if it exists")
+    rec.set_defaults(run=_cmd_recover)
+    args = parser.parse_args(argv)
+    try:
+        return args.run(args)
+    except (LogError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
