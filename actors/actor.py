@@ -26,6 +26,7 @@ from actors.env import HavenNavEnv
 from actors.variable_client import VariableClient
 from common.config import ActorConfig, EnvConfig
 from actors.policies.haven import HavenPolicy
+from actors.rollout import run_episode
 from common.wire import TransitionBatch, encode_episode, encode_transitions
 
 log = logging.getLogger(__name__)
@@ -48,6 +49,31 @@ def default_actor_id(index: int, base: str = "") -> str:
     """A stable id: the configured base (or the host name) and the actor's index."""
     base = base or socket.gethostname().split(".")[0] or "actor"
     return f"{base}-{index}"
+
+
+def episode_summary(
+    actor_id: str, episode: int, map_seed: int, episode_seed: int, version: int, epsilon: float, m: dict[str, float]
+) -> dict:
+    """The wire's episode summary (SPEC section 4) from HavenNavEnv's episode metrics."""
+    success = bool(m["success"])
+    return {
+        "actor": actor_id,
+        "episode": episode,
+        "map_seed": map_seed,
+        "episode_seed": episode_seed,
+        "policy": "haven",
+        "policy_version": version,
+        "epsilon": epsilon,
+        "success": success,
+        "collision": bool(m["collision"]),
+        "path_length": m["path_length"],
+        "time_to_goal": m["time_to_goal"] if success else None,
+        "exposure": m["exposure"],
+        "min_clearance": m["min_clearance"],
+        "return": m["return"],
+        "steps": int(m["steps"]),
+        "decisions": int(m["decisions"]),
+    }
 
 
 class Actor:
@@ -139,28 +165,43 @@ class Actor:
             self.published += n
 
     def _publish_episode(self, m: dict[str, float]) -> None:
-        success = bool(m["success"])
-        summary = {
-            "actor": self.actor_id,
-            "episode": self.episodes,
-            "map_seed": self.env.world.map_seed,
-            "episode_seed": self.env.world.episode_seed,
-            "policy": "haven",
-            "policy_version": max(self.client.version, 0),
-            "epsilon": self._epsilon_sum / max(self._decisions_in_episode, 1),
-            "success": success,
-            "collision": bool(m["collision"]),
-            "path_length": m["path_length"],
-            "time_to_goal": m["time_to_goal"] if success else None,
-            "exposure": m["exposure"],
-            "min_clearance": m["min_clearance"],
-            "return": m["return"],
-            "steps": int(m["steps"]),
-            "decisions": int(m["decisions"]),
-        }
+        world = self.env.world
+        epsilon = self._epsilon_sum / max(self._decisions_in_episode, 1)
+        summary = episode_summary(
+            self.actor_id, self.episodes, world.map_seed, world.episode_seed, max(self.client.version, 0), epsilon, m
+        )
         self.episodes += 1
         if self.link.learner_alive():
             self.link.put_episode(self.actor_id, encode_episode(summary))
+
+
+class Evaluator:
+    """Greedy episodes on the validation maps with the newest weights, published like training episodes
+    (epsilon 0): the learner's periodic held-out evaluation, off the learner's hot path."""
+
+    def __init__(self, cfg: ActorConfig, link, actor_id: str):
+        self.cfg = cfg
+        self.link = link
+        self.actor_id = actor_id
+        self.client = VariableClient(link, cfg.env.candidates.history)
+        self.rounds = 0
+        self._last_version = -1
+
+    def run_round(self) -> list[dict]:
+        """One round over eval_maps if new weights arrived since the last round; the summaries sent."""
+        self.client.poll()
+        if self.client.model is None or self.client.version == self._last_version:
+            return []
+        self._last_version = version = self.client.version
+        policy = HavenPolicy(model=self.client.model)
+        sent = []
+        for map_seed in range(*self.cfg.eval_maps):
+            m = run_episode(policy, True, self.cfg.env, map_seed, 0)
+            summary = episode_summary(self.actor_id, self.rounds, map_seed, 0, version, 0.0, m)
+            self.link.put_episode(self.actor_id, encode_episode(summary))
+            sent.append(summary)
+        self.rounds += 1
+        return sent
 
 
 def _actor_process(cfg: ActorConfig, index: int) -> None:
@@ -174,11 +215,19 @@ def _actor_process(cfg: ActorConfig, index: int) -> None:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     session = open_session(cfg.zenoh, "actor")
-    actor_id = default_actor_id(index, cfg.actor_id)
+    actor_id = default_actor_id(index, cfg.actor_id) + ("-eval" if cfg.evaluator else "")
     link = ZenohActorLink(session, Keys(cfg.zenoh.namespace), actor_id)
-    actor = Actor(cfg, index, link, actor_id)
-    last = time.monotonic()
     try:
+        if cfg.evaluator:
+            evaluator = Evaluator(cfg, link, actor_id)
+            link.fetch_latest()
+            while not stop.is_set():
+                if evaluator.run_round():
+                    log.info("evaluator %s: round %d done with weights v%d", actor_id, evaluator.rounds, evaluator.client.version)
+                stop.wait(cfg.eval_minutes * 60)
+            return
+        actor = Actor(cfg, index, link, actor_id)
+        last = time.monotonic()
         while not stop.is_set():
             actor.step()
             if time.monotonic() - last > 30:

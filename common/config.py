@@ -289,6 +289,13 @@ class ActorConfig:
     """Transitions per published batch."""
     max_buffered: int = 20_000
     """Transitions kept while the learner is away; the oldest beyond this are dropped and counted."""
+    evaluator: bool = False
+    """Training: instead of exploring, run greedy episodes on eval_maps with the newest weights every
+    eval_minutes and publish them (epsilon 0), the learner's periodic held-out evaluation."""
+    eval_maps: tuple[int, int] = (100, 120)
+    """Validation map seeds [start, stop): never used for training nor by the final protocol (0..99)."""
+    eval_minutes: float = 3.0
+    """Evaluator: minutes between evaluation rounds."""
     env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
     """The environment (evaluation defaults; training widens the counts as above)."""
     zenoh: ZenohConfig = dataclasses.field(default_factory=ZenohConfig)
@@ -321,10 +328,8 @@ class LearnerConfig:
     """Updates between weight broadcasts."""
     checkpoint_minutes: float = 5.0
     """Minutes between checkpoints (one is always written at a clean stop)."""
-    eval_minutes: float = 5.0
-    """Minutes between greedy evaluations on validation maps; 0 = never."""
-    eval_maps: tuple[int, int] = (100, 120)
-    """Validation map seeds [start, stop): never used for training (100..199) nor for the final protocol (0..99)."""
+    evaluator: bool = True
+    """With --spawn-actors, also run an evaluator process (greedy episodes on actor.eval_maps)."""
     progress_seconds: float = 10.0
     """Seconds between progress lines and stats messages."""
     log_transitions: bool = True
@@ -431,7 +436,7 @@ def parse_cli(cls: type[T], argv: list[str] | None, description: str) -> T:
             raise ConfigError("--config needs a file")
         default = load_toml(cls, argv[i + 1])
         del argv[i : i + 2]
-    return tyro.cli(cls, args=argv, default=default, description=description, config=(tyro.conf.FlagConversionOff,))
+    return tyro.cli(cls, args=argv, default=default, description=description)
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:

@@ -43,6 +43,7 @@ import argparse
 import atexit
 import dataclasses
 import datetime
+import functools
 import io
 import logging
 import numbers
@@ -162,6 +163,7 @@ def _row_schema(field: ArrayField) -> dict[str, Any]:
     return {**schema, "description": field.description}
 
 
+@functools.cache
 def transition_schema() -> bytes:
     """JSON Schema of one ``/transitions`` message."""
     properties: dict[str, Any] = {name: {"type": _JSON_TYPES[tp]} for name, tp in TRANSITION_METADATA.items()}
@@ -172,6 +174,7 @@ def transition_schema() -> bytes:
                             properties)
 
 
+@functools.cache
 def episode_schema() -> bytes:
     """JSON Schema of one ``/episodes`` message."""
     properties: dict[str, Any] = {name: {"type": _JSON_TYPES[tp]} for name, tp in EPISODE_FIELDS.items()}
@@ -270,6 +273,27 @@ def _scalar(value: Any) -> Any:
     return value.item() if isinstance(value, np.generic) else value
 
 
+def _coerce(value: Any, tp: type) -> Any:
+    """``value`` as ``tp`` (str, int, float or bool) without guessing: '3' is no int, 2 is no bool."""
+    value = _scalar(value)
+    if tp is str and isinstance(value, str):
+        return value
+    if tp is bool and isinstance(value, (bool, int)) and value in (0, 1):
+        return bool(value)
+    if tp is int and isinstance(value, numbers.Integral) and not isinstance(value, bool):
+        return int(value)
+    if tp is float and isinstance(value, numbers.Real) and not isinstance(value, bool):
+        return float(value)
+    raise ValueError(f"expected {tp.__name__}, got {value!r}")
+
+
+def _dumps(message: dict[str, Any], what: str) -> bytes:
+    try:
+        return orjson.dumps(message)
+    except orjson.JSONEncodeError as exc:  # an int beyond 64 bits, say
+        raise ValueError(f"{what} cannot be written as JSON: {exc}") from None
+
+
 def _encode_episode(summary: Mapping[str, Any]) -> bytes:
     if not isinstance(summary, Mapping):
         raise ValueError(f"an episode summary is a mapping, got {type(summary).__name__}")
@@ -278,28 +302,15 @@ def _encode_episode(summary: Mapping[str, Any]) -> bytes:
         raise ValueError(f"episode summary lacks {', '.join(missing)}")
     message: dict[str, Any] = {}
     for name, value in summary.items():
-        value = _scalar(value)
         tp = EPISODE_FIELDS.get(name)
+        value = _scalar(value)
+        if tp is None and not isinstance(value, (str, int, float, type(None))):
+            raise ValueError(f"episode summary {name!r}: extra keys must be scalars, got {value!r}")
         try:
-            if tp is None:
-                if not isinstance(value, (str, int, float, bool, type(None))):
-                    raise TypeError("extra keys must be scalars")
-            elif tp is str:
-                if not isinstance(value, str):
-                    raise TypeError("not a string")
-            elif tp is bool:
-                if value not in (0, 1):
-                    raise TypeError("not a boolean")
-                value = bool(value)
-            elif tp is int:
-                if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-                    raise TypeError("not an integer")
-            else:
-                value = float(value)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"episode summary {name!r} = {value!r}: {exc}") from None
-        message[name] = value
-    return orjson.dumps(message)
+            message[str(name)] = value if tp is None else _coerce(value, tp)
+        except ValueError as exc:
+            raise ValueError(f"episode summary {name!r}: {exc}") from None
+    return _dumps(message, "episode summary")
 
 
 def _encode_stats(stats: Mapping[str, Any]) -> tuple[bytes, dict[str, str]]:
@@ -309,12 +320,11 @@ def _encode_stats(stats: Mapping[str, Any]) -> tuple[bytes, dict[str, str]]:
     types: dict[str, str] = {}
     for name, value in stats.items():
         value = _scalar(value)
-        if not isinstance(name, str) or not isinstance(value, (str, bool, numbers.Real)):
-            raise ValueError(f"learner stats must map names to numbers, booleans or strings; got {name!r}: "
-                             f"{value!r}")
+        if not isinstance(name, str) or not isinstance(value, (str, numbers.Real)):
+            raise ValueError(f"learner stats map names to numbers, booleans or strings; got {name!r}: {value!r}")
         message[name] = value
         types[name] = "boolean" if isinstance(value, bool) else "string" if isinstance(value, str) else "number"
-    return orjson.dumps(message), types
+    return _dumps(message, "learner stats"), types
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -336,8 +346,6 @@ class RecorderStats:
     blocked_writes: int = 0
     """Writes that found the queue full and waited (backpressure)."""
     blocked_seconds: float = 0.0
-    dropped: int = 0
-    """Writes lost because ``close()`` ran in the middle of them (a signal handler); 0 otherwise."""
 
 
 class _LogFile:
@@ -420,8 +428,8 @@ class McapRecorder:
     Args:
         run_dir: directory of the log files.
         prefix: file name prefix.
-        max_bytes: a file is finished and the next one started once it reaches this size; it overshoots by
-            at most one queued item plus its summary.
+        max_bytes: a file is finished and the next one started once it reaches this size on disk; it
+            overshoots by at most one chunk plus its summary.
         chunk_size: uncompressed bytes of messages per chunk (chunks end between batches, so a chunk holds
             whole batches); smaller chunks lose less in a crash and compress a little worse.
         queue_size: items (batches, episodes, stats) the writer thread may lag behind.
@@ -454,7 +462,8 @@ class McapRecorder:
         self._last_flush = time.monotonic()
         self._queue: queue.Queue[tuple[Any, ...]] = queue.Queue(maxsize=queue_size)
         self._lock = threading.RLock()  # reentrant: close() may run in a signal handler inside a write
-        self._closed = False
+        self._busy: int | None = None  # thread inside a queue operation (which holds the queue's lock)
+        self._closed = self._close_sent = self._close_deferred = False
         self._error: BaseException | None = None
         self._last_block_warning = -float("inf")
         self._thread = threading.Thread(target=self._run, name="mcap-recorder", daemon=True)
@@ -492,15 +501,22 @@ class McapRecorder:
             self._raise_if_failed()
 
     def close(self) -> None:
-        """Write what is queued, finalize the open file (summary, index, footer) and stop; idempotent."""
+        """Write what is queued, finalize the open file (summary, index, footer) and stop; idempotent.
+
+        Raises LogError if the writer thread failed. From a signal handler that interrupted this thread
+        inside a write, the close completes as that write returns or unwinds (the queue's own lock may be
+        held, so waiting on it here could deadlock).
+        """
+        if self._busy == threading.get_ident():
+            self._closed = self._close_deferred = True
+            return
         with self._lock:
-            if self._closed:
-                return
             self._closed = True
-            atexit.unregister(self.close)
-            if self._error is None:
-                self._enqueue(("close",))
+            if not self._close_sent and self._error is None:
+                self._put(("close",), closing=True)
+                self._close_sent = True
         self._thread.join()
+        atexit.unregister(self.close)
         self._raise_if_failed()
 
     def __enter__(self) -> McapRecorder:
@@ -509,15 +525,21 @@ class McapRecorder:
     def __exit__(self, *exc_info: object) -> None:
         self.close()
 
-    def _put(self, item: tuple[Any, ...]) -> None:
-        with self._lock:
-            if self._closed:
-                raise RecorderClosedError("the MCAP recorder is closed")
-            self._raise_if_failed()
-            self._enqueue(item)
-            if self._closed:  # close() ran inside this write (a signal handler): the writer may be gone
-                self.stats.dropped += 1
-                log.warning("a write interrupted by McapRecorder.close() was not recorded")
+    def _put(self, item: tuple[Any, ...], closing: bool = False) -> None:
+        try:
+            with self._lock:
+                if self._closed and not closing:
+                    raise RecorderClosedError("the MCAP recorder is closed")
+                self._raise_if_failed()
+                self._busy = threading.get_ident()
+                try:
+                    self._enqueue(item)
+                finally:
+                    self._busy = None
+        finally:
+            if self._close_deferred and not closing:
+                self._close_deferred = False
+                self.close()
 
     def _enqueue(self, item: tuple[Any, ...]) -> None:
         try:
@@ -564,7 +586,7 @@ class McapRecorder:
                 if self._file.pending >= self.chunk_size or (
                         time.monotonic() - self._last_flush >= self.flush_interval):
                     self._flush_chunk()
-                if self._file.size + self._file.pending >= self.max_bytes:
+                if self._file.size >= self.max_bytes:
                     self._finish_file()
                     self._file = self._open_next()
             self._finish_file()
@@ -723,13 +745,13 @@ def _records_of(opcode: int, body: bytes) -> list[Schema | Channel | Message]:
     return []  # header, metadata, attachments, message indexes: nothing to decode
 
 
-def _scan(path: Path, report: ReadReport) -> Iterator[tuple[Channel, Message]]:
+def _scan(path: Path, report: ReadReport) -> Iterator[tuple[Schema | None, Channel, Message]]:
     """The messages of one MCAP file in file order, from a linear scan that stops at the last complete
     record (so a file cut by a crash reads to its last complete chunk) and steps over corrupt records."""
     with open(path, "rb") as f:
         size = os.fstat(f.fileno()).st_size
         head = f.read(len(_MAGIC))
-        if head != _MAGIC[: len(head)] or not head:
+        if head != _MAGIC[: len(head)]:  # a shorter prefix of the magic is a file cut right after creation
             raise LogError(f"{path}: not an MCAP file (it does not start with the MCAP magic)")
         report.bytes_total += size
         schemas: dict[int, Schema] = {}
@@ -766,7 +788,8 @@ def _scan(path: Path, report: ReadReport) -> Iterator[tuple[Channel, Message]]:
                 elif isinstance(record, Channel):
                     channels[record.id] = record
                 elif record.channel_id in channels:
-                    yield channels[record.channel_id], record
+                    channel = channels[record.channel_id]
+                    yield schemas.get(channel.schema_id), channel, record
                 else:
                     report.messages += 1
                     report.skipped_messages += 1
@@ -803,30 +826,31 @@ class _BatchAssembler:
 
     def __init__(self, report: ReadReport):
         self._report = report
-        self._key: tuple[Any, ...] | None = None
         self._rows: list[dict[str, np.ndarray]] = []
-        self._log_time = 0
+        self._key: tuple[Any, ...] = ()  # batch metadata + batch size, shared by every row of a batch
+        self._first_row = self._next_row = self._log_time = 0
         self._path = Path()
 
     def add(self, key: tuple[Any, ...], index: int, row: dict[str, np.ndarray], log_time: int,
             path: Path) -> Iterator[Record]:
-        if self._rows and (key, index, log_time, path) != (self._key, len(self._rows), self._log_time,
-                                                          self._path):
+        """Take one row; yield the batch it completes, and any unfinished batch it cannot belong to."""
+        continues = (key, log_time, path, index) == (self._key, self._log_time, self._path, self._next_row)
+        if self._rows and not continues:
             yield from self.finish()
-        if index != len(self._rows):  # the batch's first rows are missing
-            self._report.partial_batches += 1 if index else 0
-        self._key, self._log_time, self._path = key, log_time, path
+        if not self._rows:
+            self._key, self._first_row, self._log_time, self._path = key, index, log_time, path
         self._rows.append(row)
-        if len(self._rows) == key[-1]:
-            yield from self.finish(complete=True)
+        self._next_row = index + 1
+        if self._next_row >= key[-1]:
+            yield from self.finish()
 
-    def finish(self, complete: bool = False) -> Iterator[Record]:
+    def finish(self) -> Iterator[Record]:
+        """Yield the rows gathered so far as a batch (counted as partial unless all of them are there)."""
         if not self._rows:
             return
         rows, self._rows = self._rows, []
-        if not complete:
+        if self._first_row != 0 or len(rows) != self._key[-1]:
             self._report.partial_batches += 1
-        assert self._key is not None
         try:
             batch: dict[str, Any] = {name: np.stack([r[name] for r in rows]) for name in TRANSITION_FIELDS}
         except ValueError:  # rows of one batch that disagree in shape: corrupt
@@ -857,7 +881,7 @@ def iter_log(source: str | os.PathLike[str] | Iterable[str | os.PathLike[str]], 
     report.files.extend(paths)
     batches = _BatchAssembler(report)
     for path in paths:
-        for channel, message in _scan(path, report):
+        for _, channel, message in _scan(path, report):
             report.messages += 1
             kind = _KINDS.get(channel.topic)
             if kind is None or channel.message_encoding != MessageEncoding.JSON:
@@ -914,10 +938,14 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str], *, overwri
             writer.start(library=_LIBRARY)
             channel_ids: dict[int, int] = {}
             schema_ids: dict[int, int] = {}
-            for channel, message in _scan(src, report):
+            for schema, channel, message in _scan(src, report):
                 report.messages += 1
                 if channel.id not in channel_ids:
-                    channel_ids[channel.id] = _copy_channel(writer, channel, schema_ids, src)
+                    if schema is not None and schema.id not in schema_ids:
+                        schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+                    channel_ids[channel.id] = writer.register_channel(
+                        channel.topic, channel.message_encoding, schema_ids[schema.id] if schema else 0,
+                        channel.metadata)
                 writer.add_message(channel_ids[channel.id], message.log_time, message.data,
                                    message.publish_time, message.sequence)
                 report.records += 1
@@ -928,40 +956,6 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str], *, overwri
     finally:
         tmp.unlink(missing_ok=True)
     return report
-
-
-def _copy_channel(writer: Writer, channel: Channel, schema_ids: dict[int, int], src: Path) -> int:
-    # Schemas travel with their channel: _scan only yields messages of channels it has read.
-    schema_id = 0
-    if channel.schema_id:
-        if channel.schema_id not in schema_ids:
-            schema = _schema_of(src, channel.schema_id)
-            schema_ids[channel.schema_id] = (
-                writer.register_schema(schema.name, schema.encoding, schema.data) if schema else 0)
-        schema_id = schema_ids[channel.schema_id]
-    return writer.register_channel(channel.topic, channel.message_encoding, schema_id, channel.metadata)
-
-
-def _schema_of(src: Path, schema_id: int) -> Schema | None:
-    """The schema record ``schema_id`` of a file, from its first complete records."""
-    with open(src, "rb") as f:
-        f.seek(len(_MAGIC))
-        size = os.fstat(f.fileno()).st_size
-        position = len(_MAGIC)
-        while (frame := f.read(_FRAME.size)) and len(frame) == _FRAME.size:
-            opcode, length = _FRAME.unpack(frame)
-            if length > size - position - _FRAME.size or opcode == Opcode.DATA_END:
-                return None
-            body = f.read(length)
-            position += _FRAME.size + length
-            try:
-                records = _records_of(opcode, body)
-            except _PARSE_ERRORS:
-                continue
-            for record in records:
-                if isinstance(record, Schema) and record.id == schema_id:
-                    return record
-    return None
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -999,7 +993,7 @@ def _file_info(path: Path) -> _FileInfo:
     report = ReadReport(files=[path])
     counts: dict[str, int] = {}
     start = end = None
-    for channel, message in _scan(path, report):
+    for _, channel, message in _scan(path, report):
         counts[channel.topic] = counts.get(channel.topic, 0) + 1
         start = message.log_time if start is None else min(start, message.log_time)
         end = message.log_time if end is None else max(end, message.log_time)
@@ -1007,11 +1001,14 @@ def _file_info(path: Path) -> _FileInfo:
 
 
 def _human_bytes(n: int) -> str:
-    for unit in ("B", "KiB", "MiB", "GiB"):
-        if n < 1024 or unit == "GiB":
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1024  # type: ignore[assignment]
-    raise AssertionError("unreachable")
+    if n < 1024:
+        return f"{n} B"
+    value, unit = float(n), "B"
+    for unit in ("KiB", "MiB", "GiB"):
+        value /= 1024
+        if value < 1024:
+            break
+    return f"{value:.1f} {unit}"
 
 
 def _utc(ns: int) -> str:

@@ -14,6 +14,7 @@ import torch
 import zenoh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
 from common import wire
 from common.wire import ARRAY_FIELDS, EPISODE_FIELDS, REASONS, Keys, TransitionBatch, WireError
@@ -71,9 +72,10 @@ def transition_batches(draw: st.DrawFn) -> tuple[TransitionBatch, int]:
         seq=draw(st.integers(0, 2**63 - 1)),
         policy_version=draw(st.integers(0, 2**63 - 1)),
     )
-    obs = np.array(draw(st.lists(finite, min_size=b * 9 * k * 16, max_size=b * 9 * k * 16)), dtype=np.float32)
-    reward = np.array(draw(st.lists(st.floats(-1e4, 1e4, width=32), min_size=b, max_size=b)), dtype=np.float32)
-    return dataclasses.replace(base, obs=obs.reshape(b, 9, k, 16), reward=reward), k
+    # hnp.arrays fills most of a large array with one drawn value, so big batches stay within hypothesis' budget
+    obs = draw(hnp.arrays(np.float32, (b, 9, k, 16), elements=finite))
+    reward = draw(hnp.arrays(np.float32, (b,), elements=st.floats(-1e4, 1e4, width=32)))
+    return dataclasses.replace(base, obs=obs, reward=reward), k
 
 
 @FAST

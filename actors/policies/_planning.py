@@ -1,0 +1,205 @@
+"""What the classical baselines (VFH+, DWA, greedy, MPPI) plan with: the world's integrator and its inverse,
+clearance to obstacles and walls, and exposure to (predicted) enemy fields of view.
+
+Every method drives the same integrator (SPEC section 1), v <- sat_vmax(beta v + (1 - beta) u), and pymunk moves
+the agent with the velocity it had *before* the step: p_{t+1} = p_t + dt v_t, v_{t+1} = f(v_t, u_t). A policy
+that wants velocity v* next step can send the inverse u = (v* - beta v) / (1 - beta). Unbounded, that inverse
+would undo the smoothing altogether (one step from rest to v_max), so every baseline bounds its command,
+|u| <= u_max: the velocities reachable in one step are then the disc of radius (1 - beta) u_max around beta v,
+which is the acceleration limit the smoothing implies. The default u_max = 2 v_max is what the potential-field
+controller's attraction term uses (actors/controller.py), so the baselines accelerate like HAVEN does.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.config import WorldConfig
+from common.geometry import EnemyState, Obstacles, segments_blocked
+
+#: Half thickness of the world's wall segments (actors/world.py builds them with radius 0.05 m).
+WALL_RADIUS = 0.05
+
+
+def inverse_smoothing(v_target: np.ndarray, velocity: np.ndarray, beta: float) -> np.ndarray:
+    """The command u that makes the integrator's next velocity exactly v_target (before the speed cap)."""
+    return (np.asarray(v_target, dtype=float) - beta * np.asarray(velocity, dtype=float)) / (1.0 - beta)
+
+
+@dataclass(frozen=True)
+class Dynamics:
+    """The shared integrator with a command bound, vectorized over any leading axes of (..., 2) arrays."""
+
+    dt: float
+    beta: float
+    v_max: float
+    u_max: float
+
+    @classmethod
+    def of(cls, cfg: WorldConfig, command_limit: float = 2.0) -> "Dynamics":
+        """The world's integrator with |u| <= command_limit * v_max."""
+        if command_limit <= 0:
+            raise ValueError(f"command_limit must be positive, got {command_limit}")
+        return cls(cfg.dt, cfg.smoothing, cfg.v_max, command_limit * cfg.v_max)
+
+    @property
+    def reach(self) -> float:
+        """Radius (m/s) of the disc of velocities reachable in one step around beta v."""
+        return (1.0 - self.beta) * self.u_max
+
+    def cap(self, v: np.ndarray) -> np.ndarray:
+        """sat_vmax: scale velocities longer than v_max back onto the cap."""
+        speed = np.hypot(v[..., 0], v[..., 1])[..., None]
+        return np.where(speed > self.v_max, v * (self.v_max / np.maximum(speed, 1e-12)), v)
+
+    def step(self, velocity: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The world's velocity update for command u."""
+        return self.cap(self.beta * np.asarray(velocity, dtype=float) + (1.0 - self.beta) * np.asarray(u, dtype=float))
+
+    def reachable(self, v_target: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+        """The velocity nearest v_target that one bounded command reaches from `velocity` (then capped)."""
+        centre = self.beta * np.asarray(velocity, dtype=float)
+        d = np.asarray(v_target, dtype=float) - centre
+        n = np.hypot(d[..., 0], d[..., 1])[..., None]
+        scale = np.minimum(1.0, self.reach / np.maximum(n, 1e-12))
+        return self.cap(centre + d * scale)
+
+    def command(self, v_target: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+        """The bounded command toward v_target: inverse smoothing of the nearest reachable velocity."""
+        return inverse_smoothing(self.reachable(v_target, velocity), velocity, self.beta)
+
+    def rollout(self, position: np.ndarray, velocity: np.ndarray, v_targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions and velocities (K, T, 2) when each of K sequences of T velocity targets is tracked with
+        bounded commands. positions[:, k] is the position at time (k + 2) dt: the first one command k moves
+        (the next position, p + dt v, is already fixed by the current velocity)."""
+        K, T = v_targets.shape[:2]
+        v = np.broadcast_to(np.asarray(velocity, dtype=float), (K, 2))
+        p = np.broadcast_to(np.asarray(position, dtype=float) + self.dt * np.asarray(velocity, dtype=float), (K, 2))
+        positions = np.empty((K, T, 2))
+        velocities = np.empty((K, T, 2))
+        for k in range(T):
+            v = self.reachable(v_targets[:, k], v)
+            p = p + self.dt * v
+            positions[:, k] = p
+            velocities[:, k] = v
+        return positions, velocities
+
+    def braking_distance(self, speed: np.ndarray) -> np.ndarray:
+        """Distance covered from velocity `speed` (already reached) until full braking stops the agent."""
+        s = np.asarray(speed, dtype=float).copy()
+        total = np.zeros_like(s)
+        for _ in range(1000):
+            if not np.any(s > 0):
+                break
+            total += self.dt * s
+            s = np.maximum(0.0, self.beta * s - self.reach)
+        return total
+
+    def turn_per_step(self, speed: float) -> float:
+        """Largest heading change (rad) one step can make while keeping `speed`: the rotated velocity must lie
+        in the reachable disc, |s e^{i phi} - beta s| <= reach."""
+        if speed <= 1e-9:
+            return math.pi
+        c = (1.0 + self.beta**2 - (self.reach / speed) ** 2) / (2.0 * self.beta)
+        return math.acos(min(1.0, max(-1.0, c)))
+
+
+class Clearance:
+    """Signed distance from points to the nearest obstacle or wall surface (negative inside an obstacle).
+
+    `Obstacles.signed_distance` tests every point against every edge of the map (2 to 5 ms for a DWA's
+    ~800 rollout points on this machine); a planner only needs the obstacles near the agent, so this
+    evaluates just the obstacles whose circumcircle comes within `reach` of a centre, in the same way (nearest
+    point on each edge, convex inside test). Walls count too: the agent collides with them as with obstacles.
+    """
+
+    def __init__(self, obstacles: Obstacles, bounds: tuple[float, float, float, float]):
+        self.bounds = tuple(float(b) for b in bounds)
+        polys = obstacles.polygons
+        self._centre = np.array([p.mean(axis=0) for p in polys]).reshape(-1, 2)
+        self._radius = np.array([np.hypot(*(p - p.mean(axis=0)).T).max() for p in polys])
+        edges = obstacles.edges
+        self._ax, self._ay = edges[:, 0, 0].copy(), edges[:, 0, 1].copy()
+        self._ex, self._ey = edges[:, 1, 0] - self._ax, edges[:, 1, 1] - self._ay
+        self._ee = np.maximum(self._ex**2 + self._ey**2, 1e-12)
+        self._owner = np.repeat(np.arange(len(polys)), [len(p) for p in polys])
+
+    def walls(self, points: np.ndarray) -> np.ndarray:
+        """(P,) distance from each point to the nearest wall surface."""
+        x0, y0, x1, y1 = self.bounds
+        x, y = points[..., 0], points[..., 1]
+        return np.minimum(np.minimum(x - x0, x1 - x), np.minimum(y - y0, y1 - y)) - WALL_RADIUS
+
+    def __call__(self, points: np.ndarray, centre: np.ndarray | None = None, reach: float = math.inf) -> np.ndarray:
+        """Signed clearance of points (..., 2); obstacles farther than `reach` from `centre` are ignored."""
+        points = np.asarray(points, dtype=float)
+        shape = points.shape[:-1]
+        pts = points.reshape(-1, 2)
+        out = self.walls(pts)
+        if len(self._centre):
+            near = np.ones(len(self._centre), dtype=bool)
+            if centre is not None and math.isfinite(reach):
+                near = np.hypot(*(self._centre - np.asarray(centre, dtype=float)).T) - self._radius <= reach
+            if near.any():
+                out = np.minimum(out, self._obstacle_distance(pts, np.flatnonzero(near[self._owner])))
+        return out.reshape(shape)
+
+    def _obstacle_distance(self, pts: np.ndarray, edges: np.ndarray) -> np.ndarray:
+        ax, ay, ex, ey = self._ax[edges], self._ay[edges], self._ex[edges], self._ey[edges]
+        rx = pts[:, 0:1] - ax  # (P, E)
+        ry = pts[:, 1:2] - ay
+        t = np.clip((rx * ex + ry * ey) / self._ee[edges], 0.0, 1.0)
+        dist = np.hypot(rx - t * ex, ry - t * ey).min(axis=1)
+        # Counter-clockwise convex polygons: inside when left of (or on) every edge of one polygon.
+        left = ex * ry - ey * rx >= 0
+        owner = self._owner[edges]
+        starts = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
+        inside = np.logical_and.reduceat(left, starts, axis=1).any(axis=1)
+        return np.where(inside, -dist, dist)
+
+
+def exposure(
+    points: np.ndarray,
+    times: np.ndarray,
+    enemies: EnemyState,
+    enemy_velocity: np.ndarray,
+    occluders: np.ndarray,
+) -> np.ndarray:
+    """(K, T) bool: point (k, t) would be seen by an enemy moved on at constant velocity for times[t] seconds.
+
+    The same sensing test as `common.geometry.seen_by` (sector or ring, then line of sight through the
+    occluders), with each time step's points tested against that step's predicted enemies; times of zero
+    give the current FoV union, which the ray-cast visibility polygons approximate.
+    """
+    points = np.asarray(points, dtype=float)
+    K, T = points.shape[:2]
+    seen = np.zeros((K, T), dtype=bool)
+    if enemies.count == 0:
+        return seen
+    epos = enemies.pos[None] + np.asarray(times, dtype=float)[:, None, None] * enemy_velocity[None]  # (T, M, 2)
+    rx = points[:, :, None, 0] - epos[None, :, :, 0]  # (K, T, M)
+    ry = points[:, :, None, 1] - epos[None, :, :, 1]
+    dist = np.hypot(rx, ry)
+    along = rx * np.cos(enemies.heading) + ry * np.sin(enemies.heading)
+    in_sector = (dist <= enemies.fov_range) & (along >= dist * np.cos(enemies.aperture / 2))
+    ki, ti, mi = np.nonzero(in_sector | (dist <= enemies.ring_range))
+    if len(ki) == 0:
+        return seen
+    blocked = segments_blocked(epos[ti, mi], points[ki, ti], occluders)
+    seen[ki[~blocked], ti[~blocked]] = True
+    return seen
+
+
+def wrap(angle: np.ndarray | float) -> np.ndarray | float:
+    """Angle(s) wrapped to [-pi, pi)."""
+    return (angle + np.pi) % (2 * np.pi) - np.pi
+
+
+def heading_of(velocity: np.ndarray, position: np.ndarray, goal: np.ndarray, at_rest: float = 0.05) -> float:
+    """The agent's heading: its velocity direction, or the goal direction when it (nearly) stands still."""
+    if math.hypot(velocity[0], velocity[1]) > at_rest:
+        return math.atan2(velocity[1], velocity[0])
+    return math.atan2(goal[1] - position[1], goal[0] - position[0])

@@ -1,0 +1,194 @@
+"""`python -m learner`: train the DTQN from actors' transitions over Zenoh (or in one process, --serial).
+
+`python -m learner --spawn-actors 1 --max-minutes 30` trains on one machine with nothing else to start: an
+embedded Zenoh peer listens on 127.0.0.1, the actors and an evaluator are child processes. Stop with Ctrl-C
+at any time: the checkpoint is written and the MCAP log finalized; `--resume` continues.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import tomli_w
+import torch
+
+from common.checkpoint import CheckpointError
+from common.config import ConfigError, LearnerConfig, parse_cli, to_dict
+from common.runinfo import write_run_record
+from learner.learner import Learner
+from learner.metrics import MetricsSink, plot_learning_curve
+
+log = logging.getLogger("learner")
+MAX_RESTARTS = 20
+"""A spawned actor process that dies is restarted (new incarnation) up to this many times in a run."""
+
+
+class SpawnedProcesses:
+    """Child `python -m actors` processes, restarted when they die unexpectedly."""
+
+    def __init__(self, run_dir: Path, cfg: LearnerConfig):
+        self.commands: list[list[str]] = []
+        actor = dataclasses.replace(cfg.actor, zenoh=cfg.zenoh, num=cfg.spawn_actors, seed=cfg.seed + 1)
+        path = run_dir / "actors.toml"
+        path.write_text(tomli_w.dumps(to_dict(actor)))
+        self.commands.append([sys.executable, "-m", "actors", "--config", str(path)])
+        if cfg.evaluator:
+            path = run_dir / "evaluator.toml"
+            path.write_text(tomli_w.dumps(to_dict(dataclasses.replace(actor, num=1, evaluator=True))))
+            self.commands.append([sys.executable, "-m", "actors", "--config", str(path)])
+        self.procs = [subprocess.Popen(cmd) for cmd in self.commands]
+        self.restarts = 0
+
+    def watch(self) -> None:
+        for i, proc in enumerate(self.procs):
+            if proc.poll() is not None and self.restarts < MAX_RESTARTS:
+                self.restarts += 1
+                log.warning("spawned process %s exited with %s; restarting (%d)", self.commands[i][-1], proc.returncode, self.restarts)
+                self.procs[i] = subprocess.Popen(self.commands[i])
+
+    def stop(self) -> None:
+        for proc in self.procs:
+            if proc.poll() is None:
+                proc.terminate()
+        for proc in self.procs:
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+
+
+def progress_line(s: dict[str, float], learner: Learner, cfg: LearnerConfig) -> str:
+    minutes = s["charts/minutes"]
+    eta = ""
+    if cfg.max_minutes:
+        eta = f" ETA {max(cfg.max_minutes - minutes, 0):.1f} min"
+    elif cfg.max_updates and s["learner/updates_per_s"] > 0:
+        eta = f" ETA {(cfg.max_updates - s['learner/updates']) / s['learner/updates_per_s'] / 60:.1f} min"
+    ev = learner.last_eval
+    eval_part = f" | eval success {ev['eval/success']:.2f} exposure {ev['eval/exposure']:.2f}s" if ev else ""
+    return (
+        f"[{minutes:6.1f} min] updates {s['learner/updates']:.0f} ({s['learner/updates_per_s']:.1f}/s) | "
+        f"transitions {s['learner/transitions_accepted']:.0f} ({s['learner/transitions_per_s']:.0f}/s) "
+        f"replay {s['learner/replay_size']:.0f} spi {s['learner/samples_per_insert']:.1f} dropped {s['learner/dropped']:.0f} | "
+        f"episodes {s['charts/episodes']:.0f} success {s['charts/success']:.2f} exposure {s['charts/exposure']:.1f}s "
+        f"eps {s['charts/epsilon']:.2f} | loss {s['losses/loss']:.3g} lag {s['learner/policy_lag']:.1f} "
+        f"actors {s['learner/actors_alive']:.0f}{eval_part}{eta}"
+    )
+
+
+def prepare_run_dir(cfg: LearnerConfig) -> Path:
+    run_dir = Path(cfg.run_dir)
+    if (run_dir / "checkpoint.pt").exists() and not cfg.resume:
+        raise ConfigError(f"{run_dir} already holds a checkpoint: pass --resume to continue it, or choose another --run-dir")
+    if cfg.resume and not (run_dir / "checkpoint.pt").exists():
+        raise ConfigError(f"--resume: no checkpoint in {run_dir}")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    write_run_record(run_dir, to_dict(cfg), "learner")
+    return run_dir
+
+
+def run(cfg: LearnerConfig, stop: threading.Event) -> Learner:
+    """Train until stopped or a limit is reached; always checkpoints and finalizes the log at the end."""
+    run_dir = prepare_run_dir(cfg)
+    torch.set_num_threads(cfg.torch_threads)
+    recorder = None
+    if cfg.log_transitions:
+        from learner.log import McapRecorder
+
+        recorder = McapRecorder(run_dir / "log", max_bytes=int(cfg.log_max_mb * 2**20))
+    metrics = MetricsSink(run_dir)
+    session = spawned = actor = None
+    if cfg.serial:
+        from common.link import LocalLink
+
+        link = LocalLink()
+    else:
+        from common.link import ZenohLearnerLink
+        from common.wire import Keys
+        from common.zenoh_session import open_session
+
+        session = open_session(cfg.zenoh, "learner")
+        link = ZenohLearnerLink(session, Keys(cfg.zenoh.namespace))
+    learner = Learner(cfg, link, run_dir, recorder, metrics)
+    try:
+        if cfg.resume:
+            learner.restore()
+        learner.publish_weights()
+        if cfg.serial:
+            # The one place both sides meet in one process: the same Actor class, over a LocalLink.
+            from actors.actor import Actor
+
+            actor = Actor(dataclasses.replace(cfg.actor, seed=cfg.seed + 1), 0, link, "serial-0")
+        elif cfg.spawn_actors:
+            spawned = SpawnedProcesses(run_dir, cfg)
+        log.info("learner up: run dir %s, %s", run_dir, "serial mode" if cfg.serial else f"listening on {cfg.zenoh.endpoint}")
+        last_progress = last_ckpt = time.monotonic()
+        while not stop.is_set():
+            if actor is not None:
+                for _ in range(4):
+                    actor.step()
+            ingested = learner.ingest()
+            updated = learner.train()
+            now = time.monotonic()
+            if now - last_progress >= cfg.progress_seconds:
+                last_progress = now
+                print(progress_line(learner.report(), learner, cfg), flush=True)
+                if spawned is not None:
+                    spawned.watch()
+            if now - last_ckpt >= cfg.checkpoint_minutes * 60:
+                last_ckpt = now
+                learner.checkpoint()
+            if (cfg.max_minutes and learner.wall_minutes() >= cfg.max_minutes) or (
+                cfg.max_updates and learner.dqn.updates >= cfg.max_updates
+            ):
+                log.info("limit reached (%.1f min, %d updates): stopping", learner.wall_minutes(), learner.dqn.updates)
+                break
+            if not ingested and not updated and actor is None:
+                stop.wait(0.005)  # idle: nothing arrived and the limiter holds updates back
+    finally:
+        if spawned is not None:
+            spawned.stop()
+        learner.checkpoint()
+        print(progress_line(learner.report(), learner, cfg), flush=True)
+        if recorder is not None:
+            recorder.close()
+        metrics.close()
+        link.close()
+        if session is not None:
+            session.close()
+        try:
+            print(f"learning curve: {plot_learning_curve(run_dir)}")
+        except (OSError, ValueError) as exc:
+            log.warning("no learning curve: %s", exc)
+    return learner
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    try:
+        cfg = parse_cli(LearnerConfig, sys.argv[1:] if argv is None else argv, __doc__)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        run(cfg, stop)
+    except (ConfigError, CheckpointError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
+

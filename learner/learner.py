@@ -1,0 +1,274 @@
+"""The learner: validated transitions -> prioritized replay -> Double-DQN updates -> versioned weights.
+
+One `Learner.step()` drains what the link holds (never blocking the network threads), then runs updates
+while the samples-per-insert limiter allows. The same class serves distributed runs (ZenohLearnerLink) and
+serial mode (LocalLink). Everything that must survive a restart is in `checkpoint()`.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from common.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from common.config import LearnerConfig, to_dict
+from common.model import DTQN, model_to_dict
+from common.wire import REASONS, WireError, decode_episode, decode_transitions, encode_stats, encode_weights, item_shapes
+from learner.dqn import DoubleDQN
+from learner.replay import PrioritizedReplay, ReplayFileError, SamplesPerInsertLimiter
+
+log = logging.getLogger("learner")
+RECENT_EPISODES = 100
+
+
+class Learner:
+    def __init__(self, cfg: LearnerConfig, link, run_dir: str | Path, recorder=None, metrics=None):
+        self.cfg = cfg
+        self.link = link
+        self.run_dir = Path(run_dir)
+        self.recorder = recorder
+        self.metrics = metrics
+        if cfg.model.history != cfg.actor.env.candidates.history:
+            raise ValueError(
+                f"model.history ({cfg.model.history}) must equal actor.env.candidates.history ({cfg.actor.env.candidates.history})"
+            )
+        torch.manual_seed(cfg.seed)
+        self.dqn = DoubleDQN(DTQN(cfg.model), cfg.dqn)
+        self.k = cfg.model.history
+        self.C = cfg.actor.env.candidates.max_candidates
+        shapes = item_shapes(n_candidates=self.C, history=self.k, n_features=cfg.model.n_features)
+        self.fields = {name: (shape, dtype) for name, (dtype, shape) in shapes.items() if name != "priority"}
+        self.replay = PrioritizedReplay(cfg.replay, self.fields, seed=cfg.seed)
+        self.limiter = SamplesPerInsertLimiter.from_config(cfg.replay)
+        self.weights_version = 0
+        self.received = 0
+        self.accepted = 0
+        self.dropped: collections.Counter[str] = collections.Counter({r: 0 for r in REASONS})
+        self.episodes = 0
+        self.recent: collections.deque[dict[str, Any]] = collections.deque(maxlen=RECENT_EPISODES)
+        self.incarnations: dict[str, str] = {}
+        self.alive: set[str] = set()
+        self.lag = collections.deque(maxlen=1000)
+        self.eval_rounds: dict[tuple[str, int], list[dict[str, Any]]] = {}
+        self.last_eval: dict[str, float] = {}
+        self.last_result = None
+        self.started = time.monotonic()
+        self.elapsed_before = 0.0  # wall time of earlier runs of a resumed training
+        self._rate_mark = (time.monotonic(), 0, 0)
+        self.rates = {"updates_per_s": 0.0, "transitions_per_s": 0.0}
+
+    # -- weights ---------------------------------------------------------------------------------------
+    def publish_weights(self) -> None:
+        self.weights_version += 1
+        payload = encode_weights(self.weights_version, model_to_dict(self.cfg.model), self.dqn.online.state_dict())
+        self.link.put_weights(payload)
+
+    # -- intake -----------------------------------------------------------------------------------------
+    def ingest(self, limit: int = 512) -> int:
+        """Validate and store what arrived; bad messages are dropped and counted by reason. Returns accepted."""
+        for actor, joined in self.link.actor_events():
+            if joined and actor not in self.alive:
+                log.info("actor %s joined", actor)
+                self.alive.add(actor)
+            elif not joined and actor in self.alive:
+                log.info("actor %s left", actor)
+                self.alive.discard(actor)
+        accepted = 0
+        for key, payload in self.link.take_transitions(limit):
+            self.received += 1
+            try:
+                actor = self._actor_of(key)
+                batch = decode_transitions(payload, history=self.k, n_candidates=self.C, expected_actor=actor)
+            except WireError as exc:
+                self.dropped[exc.reason] += 1
+                continue
+            if self.incarnations.get(batch.actor) not in (None, batch.incarnation):
+                log.info("actor %s restarted (incarnation %s)", batch.actor, batch.incarnation)
+            self.incarnations[batch.actor] = batch.incarnation
+            items = {name: getattr(batch, name) for name in self.fields}
+            self.replay.add(items, np.asarray(batch.priority))
+            self.limiter.on_insert(batch.size)
+            self.accepted += batch.size
+            accepted += batch.size
+            self.lag.extend([self.weights_version - batch.policy_version] * batch.size)
+            if self.recorder is not None:
+                self.recorder.write_transitions({**vars(batch)})
+        for key, payload in self.link.take_episodes(limit):
+            try:
+                actor = self._actor_of(key)
+                summary = decode_episode(payload)
+                if summary["actor"] != actor:
+                    raise WireError("bad_actor_id", f"episode claims actor {summary['actor']!r}, sent by {actor!r}")
+            except WireError as exc:
+                self.dropped[exc.reason] += 1
+                continue
+            self._on_episode(summary)
+        return accepted
+
+    def _actor_of(self, key: str) -> str:
+        if "/" not in key:  # serial mode hands the actor id itself
+            return key
+        try:
+            return self.link.keys.actor_from_key(key)
+        except ValueError as exc:
+            raise WireError("bad_actor_id", str(exc)) from None
+
+    def _on_episode(self, summary: dict[str, Any]) -> None:
+        if self.recorder is not None:
+            # The wire says "no time" with None, the log's schema with NaN (JSON null).
+            ttg = summary["time_to_goal"]
+            self.recorder.write_episode({**summary, "time_to_goal": math.nan if ttg is None else ttg})
+        lo, hi = self.cfg.actor.eval_maps
+        if summary["epsilon"] == 0.0 and lo <= summary["map_seed"] < hi:
+            key = (summary["actor"], summary["policy_version"])
+            self.eval_rounds.setdefault(key, []).append(summary)
+            if len(self.eval_rounds[key]) >= hi - lo:
+                self._on_eval(self.eval_rounds.pop(key))
+            return
+        self.episodes += 1
+        self.recent.append(summary)
+
+    def _on_eval(self, episodes: list[dict[str, Any]]) -> None:
+        self.last_eval = {
+            "eval/success": float(np.mean([e["success"] for e in episodes])),
+            "eval/exposure": float(np.mean([e["exposure"] for e in episodes])),
+            "eval/collision": float(np.mean([e["collision"] for e in episodes])),
+            "eval/path_length": float(np.mean([e["path_length"] for e in episodes])),
+            "eval/policy_version": float(episodes[0]["policy_version"]),
+        }
+        log.info(
+            "eval v%d on %d validation maps: success %.2f exposure %.2f s collision %.2f",
+            episodes[0]["policy_version"], len(episodes), self.last_eval["eval/success"],
+            self.last_eval["eval/exposure"], self.last_eval["eval/collision"],
+        )  # fmt: skip
+        if self.metrics is not None:
+            self.metrics.scalars(self.last_eval, self.dqn.updates, self.wall_minutes())
+
+    # -- learning ------------------------------------------------------------------------------------------
+    def train(self, max_updates: int = 8) -> int:
+        """Up to max_updates Double-DQN updates, as far as the limiter allows. Returns updates done."""
+        batch_size = self.cfg.dqn.batch_size
+        done = 0
+        while done < max_updates and len(self.replay) >= self.cfg.replay.min_size and self.limiter.can_sample(batch_size):
+            sample = self.replay.sample(batch_size)
+            result = self.dqn.update(sample.items, sample.weights)
+            self.replay.update_priorities(sample.indices, sample.generations, result.td_errors)
+            self.limiter.on_sample(batch_size)
+            self.last_result = result
+            done += 1
+            if self.dqn.updates % self.cfg.publish_every == 0:
+                self.publish_weights()
+        return done
+
+    def step(self) -> int:
+        self.ingest()
+        return self.train()
+
+    # -- reporting ---------------------------------------------------------------------------------------------
+    def wall_minutes(self) -> float:
+        return (self.elapsed_before + time.monotonic() - self.started) / 60.0
+
+    def stats(self) -> dict[str, float]:
+        now, updates, accepted = time.monotonic(), self.dqn.updates, self.accepted
+        t0, u0, a0 = self._rate_mark
+        if now - t0 >= 1.0:
+            self.rates = {"updates_per_s": (updates - u0) / (now - t0), "transitions_per_s": (accepted - a0) / (now - t0)}
+            self._rate_mark = (now, updates, accepted)
+        recent = list(self.recent)
+
+        def mean(key: str) -> float:
+            return float(np.mean([float(e[key]) for e in recent])) if recent else math.nan
+
+        r = self.last_result
+        out = {
+            "learner/updates": float(updates),
+            "learner/updates_per_s": self.rates["updates_per_s"],
+            "learner/transitions_received": float(self.received),
+            "learner/transitions_accepted": float(accepted),
+            "learner/transitions_per_s": self.rates["transitions_per_s"],
+            "learner/dropped": float(sum(self.dropped.values()) + self.link.dropped),
+            "learner/replay_size": float(len(self.replay)),
+            "learner/samples_per_insert": float(self.limiter.samples_per_insert),
+            "learner/weights_version": float(self.weights_version),
+            "learner/policy_lag": float(np.mean(self.lag)) if self.lag else 0.0,
+            "learner/actors_alive": float(len(self.alive)),
+            "losses/loss": r.loss if r else math.nan,
+            "losses/mean_q": r.mean_q if r else math.nan,
+            "losses/grad_norm": r.grad_norm if r else math.nan,
+            "charts/episodes": float(self.episodes),
+            "charts/success": mean("success"),
+            "charts/exposure": mean("exposure"),
+            "charts/collision": mean("collision"),
+            "charts/return": mean("return"),
+            "charts/epsilon": mean("epsilon"),
+            "charts/minutes": self.wall_minutes(),
+        }
+        out.update({f"dropped/{reason}": float(n) for reason, n in self.dropped.items() if n})
+        return out
+
+    def report(self) -> dict[str, float]:
+        """Publish stats on NS/stats/learner, log them to the metrics sink, and return them."""
+        s = self.stats()
+        self.link.put_stats(encode_stats({k.replace("/", "."): v for k, v in s.items()}))
+        if self.metrics is not None:
+            self.metrics.scalars(s, self.dqn.updates, s["charts/minutes"])
+        if self.recorder is not None:
+            self.recorder.write_stats(s)
+        return s
+
+    # -- persistence -----------------------------------------------------------------------------------------
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.run_dir / "checkpoint.pt"
+
+    def checkpoint(self) -> None:
+        state = {
+            "dqn": self.dqn.state_dict(),
+            "weights_version": self.weights_version,
+            "counters": {
+                "received": self.received,
+                "accepted": self.accepted,
+                "episodes": self.episodes,
+                "minutes": self.wall_minutes(),
+                "limiter_inserts": self.limiter.inserts,
+                "limiter_samples": self.limiter.samples,
+                "replay_sample_calls": self.replay.sample_calls,
+            },
+            "config": to_dict(self.cfg),
+        }
+        if self.cfg.save_replay:
+            self.replay.save(self.run_dir / "replay.npz")
+        save_checkpoint(self.checkpoint_path, state)
+
+    def restore(self) -> None:
+        """Load the last checkpoint (and the replay with --save-replay); raises CheckpointError."""
+        state = load_checkpoint(self.checkpoint_path)
+        try:
+            self.dqn.load_state_dict(state["dqn"])
+            counters = state["counters"]
+            self.weights_version = int(state["weights_version"])
+        except (KeyError, ValueError, RuntimeError) as exc:
+            raise CheckpointError(f"{self.checkpoint_path} does not fit this learner: {exc}") from None
+        self.received = int(counters["received"])
+        self.accepted = int(counters["accepted"])
+        self.episodes = int(counters["episodes"])
+        self.elapsed_before = float(counters["minutes"]) * 60.0
+        replay_file = self.run_dir / "replay.npz"
+        if self.cfg.save_replay and replay_file.exists():
+            try:
+                self.replay = PrioritizedReplay.load(replay_file, self.cfg.replay, self.fields)
+                self.limiter.on_insert(int(counters["limiter_inserts"]))
+                self.limiter.on_sample(int(counters["limiter_samples"]))
+                log.info("restored %d replay transitions", len(self.replay))
+            except ReplayFileError as exc:
+                log.warning("replay not restored (%s); starting with an empty buffer", exc)
+        # Beta keeps annealing from where it was, even with a fresh buffer.
+        self.replay.sample_calls = int(counters["replay_sample_calls"])
+        log.info("resumed at update %d, weights v%d", self.dqn.updates, self.weights_version)

@@ -1,0 +1,81 @@
+"""Where the learner's namespaced scalars go: TensorBoard event files and a CSV for plots and scripts."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+CSV_NAME = "metrics.csv"
+
+
+class MetricsSink:
+    """`scalars(dict, step, minutes)` appends one row to run_dir/metrics.csv and writes TensorBoard scalars."""
+
+    def __init__(self, run_dir: str | Path, tensorboard: bool = True):
+        self.run_dir = Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self._csv_path = self.run_dir / CSV_NAME
+        self._csv = open(self._csv_path, "a", newline="")
+        self._writer = csv.writer(self._csv)
+        if self._csv_path.stat().st_size == 0:
+            self._writer.writerow(["minutes", "step", "name", "value"])
+        self._tb = None
+        if tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self._tb = SummaryWriter(str(self.run_dir / "tensorboard"))
+
+    def scalars(self, values: dict[str, float], step: int, minutes: float) -> None:
+        for name, value in values.items():
+            if value is None or (isinstance(value, float) and math.isnan(value)):
+                continue
+            self._writer.writerow([f"{minutes:.3f}", step, name, f"{value:.6g}"])
+            if self._tb is not None:
+                self._tb.add_scalar(name, value, step)
+        self._csv.flush()
+
+    def close(self) -> None:
+        self._csv.close()
+        if self._tb is not None:
+            self._tb.close()
+
+
+def read_metrics(run_dir: str | Path) -> dict[str, list[tuple[float, int, float]]]:
+    """metrics.csv as {name: [(minutes, step, value), ...]}."""
+    out: dict[str, list[tuple[float, int, float]]] = {}
+    with open(Path(run_dir) / CSV_NAME, newline="") as f:
+        for row in csv.DictReader(f):
+            out.setdefault(row["name"], []).append((float(row["minutes"]), int(row["step"]), float(row["value"])))
+    return out
+
+
+def plot_learning_curve(run_dir: str | Path, out: str | Path | None = None, baseline: dict[str, float] | None = None) -> Path:
+    """Greedy validation success and exposure vs wall-clock minutes (training success dotted) as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    m = read_metrics(run_dir)
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4), dpi=110)
+    for name, ax, style in (
+        ("eval/success", ax1, "o-"), ("charts/success", ax1, ":"),
+        ("eval/exposure", ax2, "o-"), ("charts/exposure", ax2, ":"),
+    ):  # fmt: skip
+        if name in m:
+            t, _, v = zip(*m[name], strict=True)
+            ax.plot(t, v, style, label=name)
+    if baseline:
+        ax1.axhline(baseline["success"], color="gray", ls="--", label="pf-fov success")
+        ax2.axhline(baseline["exposure"], color="gray", ls="--", label="pf-fov exposure")
+    ax1.set(xlabel="wall-clock minutes", ylabel="success rate", ylim=(0, 1.05))
+    ax2.set(xlabel="wall-clock minutes", ylabel="exposure (s)")
+    for ax in (ax1, ax2):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    out = Path(out) if out else Path(run_dir) / "learning_curve.png"
+    fig.savefig(out)
+    plt.close(fig)
+    return out
