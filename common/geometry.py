@@ -1,16 +1,21 @@
 """Line of sight, who-sees-whom and visibility polygons (SPEC section 1).
 
 Two views of the same sensing model, each where it is cheapest:
-- `seen_by`: the exact test (sector or ring, then line of sight) for arrays of points against arrays of
-  enemies, vectorized numpy. The agent's exposure, n_vis and the controller's FoV terms use it.
-- `visibility_polygon` / `visibility_union`: ray-cast, non-convex shapely polygons of what an enemy sees, for
-  region questions (candidate masking, baselines' exposure penalties, rendering).
-Obstacles arrive as a flat edge array (E, 2, 2) built once per map by `polygon_edges`.
+- `seen_by`: the exact test (sector or ring, then line of sight) of points against enemies. Small queries
+  (the agent's exposure every step, the controller's predicted FoVs, n_vis) run as plain-float loops with
+  a bounding-box-culled line-of-sight test; large ones as vectorized numpy. Both evaluate the same formulas
+  in the same order, so they agree bit for bit.
+- `visibility_polygon(s)`: ray-cast, non-convex shapely polygons of what enemies see, for region questions
+  (candidate masking, baselines' exposure penalties, rendering).
+Obstacles arrive either as a flat edge array (E, 2, 2) built by `polygon_edges` or as an `Obstacles`, which
+lays out edges, bounding boxes and a pymunk query space once per map.
 """
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,6 +25,12 @@ from shapely.geometry import Polygon
 from shapely.ops import unary_union
 
 _EPS = 1e-9
+#: Crossings this close to a segment's own end points (as a fraction of its length) do not block it.
+_END_TOL = 1e-7
+#: Queries with at most this many (point, enemy) pairs take the plain-float path of `seen_by`.
+_SCALAR_PAIRS = 64
+#: Ray lengths are kept at least this long so a polygon's vertices never collapse onto its apex.
+_MIN_RAY = 1e-6
 
 
 @dataclass(frozen=True)
@@ -41,9 +52,9 @@ class EnemyState:
         return EnemyState(self.pos + displacement, self.heading, self.aperture, self.fov_range, self.ring_range)
 
 
-def polygon_edges(polygons: list[np.ndarray]) -> np.ndarray:
+def polygon_edges(polygons: Sequence[np.ndarray]) -> np.ndarray:
     """All edges of closed polygons as an (E, 2, 2) array of (start, end) points."""
-    if not polygons:
+    if not len(polygons):
         return np.zeros((0, 2, 2))
     return np.concatenate([np.stack([p, np.roll(p, -1, axis=0)], axis=1) for p in polygons]).astype(float)
 
@@ -75,55 +86,154 @@ def segments_blocked(p: np.ndarray, q: np.ndarray, edges: np.ndarray) -> np.ndar
     safe = np.where(parallel, 1.0, denom)
     t = _cross(ap, e) / safe  # along the segment
     s = _cross(ap, d) / safe  # along the edge
-    hit = ~parallel & (t > 1e-7) & (t < 1 - 1e-7) & (s >= 0) & (s <= 1)
+    hit = ~parallel & (t > _END_TOL) & (t < 1 - _END_TOL) & (s >= 0) & (s <= 1)
     return hit.any(axis=-1)
 
 
+def _half_aperture_cos(aperture: np.ndarray | float) -> np.ndarray | float:
+    """cos(aperture / 2), the sector test's threshold on cos(off-axis angle); apertures clamp to [0, 2 pi]."""
+    return np.cos(np.clip(aperture, 0.0, 2 * np.pi) / 2)
+
+
 def in_field_of_view(points: np.ndarray, enemies: EnemyState) -> np.ndarray:
-    """(P, M) bool: point p within enemy m's sector or ring, ignoring occlusion."""
-    rel = points[:, None, :] - enemies.pos[None, :, :]
-    dist = np.hypot(rel[..., 0], rel[..., 1])
-    bearing = np.arctan2(rel[..., 1], rel[..., 0]) - enemies.heading[None, :]
-    off_axis = np.abs((bearing + np.pi) % (2 * np.pi) - np.pi)
-    in_sector = (dist <= enemies.fov_range) & (off_axis <= enemies.aperture[None, :] / 2)
+    """(P, M) bool: point p within enemy m's sector or ring, ignoring occlusion.
+
+    In the sector means within fov_range and cos(off-axis angle) >= cos(aperture / 2), tested as
+    rel . axis >= |rel| cos(aperture / 2) (no angle wrapping).
+    """
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    dx = points[:, None, 0] - enemies.pos[None, :, 0]
+    dy = points[:, None, 1] - enemies.pos[None, :, 1]
+    dist = np.sqrt(dx * dx + dy * dy)
+    along = dx * np.cos(enemies.heading) + dy * np.sin(enemies.heading)
+    in_sector = (dist <= enemies.fov_range) & (along >= dist * _half_aperture_cos(enemies.aperture))
     return in_sector | (dist <= enemies.ring_range)
 
 
-def seen_by(points: np.ndarray, enemies: EnemyState, edges: np.ndarray) -> np.ndarray:
-    """(P, M) bool: enemy m sees point p (within its sector or ring, with a clear line of sight)."""
+def _edges_of(occluders: "np.ndarray | Obstacles") -> np.ndarray:
+    return occluders.edges if isinstance(occluders, Obstacles) else np.asarray(occluders, dtype=float).reshape(-1, 2, 2)
+
+
+def seen_by(points: np.ndarray, enemies: EnemyState, occluders: "np.ndarray | Obstacles") -> np.ndarray:
+    """(P, M) bool: enemy m sees point p (within its sector or ring, with a clear line of sight).
+
+    `occluders` are obstacle edges (E, 2, 2) or an `Obstacles` (faster for small queries).
+    """
     points = np.asarray(points, dtype=float).reshape(-1, 2)
     if enemies.count == 0:
         return np.zeros((len(points), 0), dtype=bool)
+    if isinstance(occluders, Obstacles) and len(points) * enemies.count <= _SCALAR_PAIRS:
+        return _seen_by_scalar(points, enemies, occluders)
     in_fov = in_field_of_view(points, enemies)
     if not in_fov.any():
         return in_fov
     pi, mi = np.nonzero(in_fov)
-    blocked = segments_blocked(enemies.pos[mi], points[pi], edges)
+    blocked = segments_blocked(enemies.pos[mi], points[pi], _edges_of(occluders))
     out = np.zeros_like(in_fov)
     out[pi[~blocked], mi[~blocked]] = True
     return out
 
 
-def enemies_seeing(point: np.ndarray, enemies: EnemyState, edges: np.ndarray) -> np.ndarray:
+def _seen_by_scalar(points: np.ndarray, enemies: EnemyState, obstacles: "Obstacles") -> np.ndarray:
+    """`seen_by` as plain-float loops: the same arithmetic as `in_field_of_view`, element by element."""
+    out = np.zeros((len(points), enemies.count), dtype=bool)
+    fov, ring = float(enemies.fov_range), float(enemies.ring_range)
+    pts = points.tolist()
+    cos_h = np.cos(enemies.heading).tolist()
+    sin_h = np.sin(enemies.heading).tolist()
+    cos_half = np.asarray(_half_aperture_cos(enemies.aperture), dtype=float).tolist()
+    for m, (ex, ey) in enumerate(enemies.pos.tolist()):
+        hx, hy, c = cos_h[m], sin_h[m], cos_half[m]
+        for p, (px, py) in enumerate(pts):
+            dx, dy = px - ex, py - ey
+            dist = math.sqrt(dx * dx + dy * dy)
+            if dist <= ring or (dist <= fov and dx * hx + dy * hy >= dist * c):
+                out[p, m] = not obstacles.blocked(ex, ey, px, py)
+    return out
+
+
+def enemies_seeing(point: np.ndarray, enemies: EnemyState, occluders: "np.ndarray | Obstacles") -> np.ndarray:
     """Indices of the enemies that see one point."""
-    return np.flatnonzero(seen_by(np.asarray(point, dtype=float)[None], enemies, edges)[0])
+    return np.flatnonzero(seen_by(np.asarray(point, dtype=float)[None], enemies, occluders)[0])
+
+
+def _ray_distances(origins: np.ndarray, dirs: np.ndarray, caps: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """(M, R) distance from origin m along unit direction dirs[m, r] to the first edge, capped at caps[m, r].
+
+    Each origin only tests the edges whose bounding box meets the bounding box of its capped rays: with ~30
+    edges in a map and a 5 m sector that is a handful, and the (R, E) arithmetic is where the time goes.
+    """
+    dist = caps.copy()
+    if len(edges) == 0:
+        return dist
+    ends = origins[:, None] + caps[..., None] * dirs  # (M, R, 2) capped ray ends
+    ray_lo = np.minimum(ends.min(axis=1), origins)[:, None]  # (M, 1, 2)
+    ray_hi = np.maximum(ends.max(axis=1), origins)[:, None]
+    lo, hi = edges.min(axis=1), edges.max(axis=1)  # (E, 2) edge bounding boxes
+    near = ((lo[None] <= ray_hi) & (hi[None] >= ray_lo)).all(axis=2)  # (M, E)
+    for m in np.flatnonzero(near.any(axis=1)):
+        sel = edges[near[m]]
+        a = sel[:, 0] - origins[m]  # edge starts relative to the origin, (E', 2)
+        e = sel[:, 1] - sel[:, 0]
+        dx, dy = dirs[m, :, 0:1], dirs[m, :, 1:2]  # (R, 1)
+        denom = dx * e[:, 1] - dy * e[:, 0]  # d x e, (R, E')
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (a[:, 0] * e[:, 1] - a[:, 1] * e[:, 0]) / denom  # along the ray: (a x e) / (d x e)
+            s = (a[:, 0] * dy - a[:, 1] * dx) / denom  # along the edge: (a x d) / (d x e)
+        # NaN/inf from parallel rays fail these comparisons, so they never hit.
+        t = np.where((t > 0) & (s >= 0) & (s <= 1), t, np.inf)
+        np.minimum(dist[m], t.min(axis=1), out=dist[m])
+    return dist
 
 
 def cast_rays(origin: np.ndarray, angles: np.ndarray, max_range: float, edges: np.ndarray) -> np.ndarray:
     """Distance along each ray from `origin` to the first edge, capped at max_range. angles: (R,)."""
-    dirs = np.stack([np.cos(angles), np.sin(angles)], axis=1)  # (R, 2)
-    if len(edges) == 0:
-        return np.full(len(angles), float(max_range))
-    a = edges[:, 0]
-    e = edges[:, 1] - a
-    ao = a - origin  # (E, 2)
-    denom = dirs[:, None, 0] * e[None, :, 1] - dirs[:, None, 1] * e[None, :, 0]  # (R, E)
-    parallel = np.abs(denom) < _EPS
-    safe = np.where(parallel, 1.0, denom)
-    t = (ao[None, :, 0] * e[None, :, 1] - ao[None, :, 1] * e[None, :, 0]) / safe
-    s = (ao[None, :, 0] * dirs[:, None, 1] - ao[None, :, 1] * dirs[:, None, 0]) / safe
-    valid = ~parallel & (t > 0) & (s >= 0) & (s <= 1)
-    return np.minimum(np.where(valid, t, np.inf).min(axis=1), max_range)
+    angles = np.asarray(angles, dtype=float)
+    dirs = np.stack([np.cos(angles), np.sin(angles)], axis=-1)[None]
+    caps = np.full((1, len(angles)), float(max_range))
+    return _ray_distances(np.asarray(origin, dtype=float).reshape(1, 2), dirs, caps, np.asarray(edges, float))[0]
+
+
+@functools.lru_cache(maxsize=8)
+def _ray_layout(n_rays: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ray angles relative to the heading as half_aperture * scale + offset, counter-clockwise: `n_rays`
+    sector rays from -a/2 to a/2, then max(n_rays // 4, 16) ring rays from a/2 to 2 pi - a/2; and which
+    rays belong to the sector."""
+    u = np.linspace(0.0, 1.0, n_rays)
+    w = np.linspace(0.0, 1.0, max(n_rays // 4, 16))
+    scale = np.concatenate([2 * u - 1, 1 - 2 * w])
+    offset = np.concatenate([np.zeros(n_rays), 2 * np.pi * w])
+    return scale, offset, np.arange(len(scale)) < n_rays
+
+
+def visibility_polygons(enemies: EnemyState, edges: np.ndarray, n_rays: int = 120) -> list[Polygon]:
+    """One ray-cast visibility polygon per enemy: its sector united with its ring, as one star-shaped polygon.
+
+    Inside the aperture the union reaches as far as the longer of the two ranges allows, outside it as far
+    as the ring does, so the boundary is `n_rays` sector rays over [h - a/2, h + a/2] followed by
+    max(n_rays // 4, 16) ring rays over the rest of the circle (both arcs include the aperture edges, where
+    the boundary steps radially between the ranges). Vertices in angular order around the enemy with
+    positive ray lengths make a simple polygon, so no repair or union is needed. Rays stop at `edges`.
+    """
+    if n_rays < 2:
+        raise ValueError(f"n_rays must be >= 2, got {n_rays}")
+    m = enemies.count
+    if m == 0:
+        return []
+    scale, offset, in_sector = _ray_layout(n_rays)
+    half = np.clip(np.asarray(enemies.aperture, dtype=float), 0.0, 2 * np.pi)[:, None] / 2
+    angles = np.asarray(enemies.heading, dtype=float)[:, None] + half * scale + offset
+    dirs = np.stack([np.cos(angles), np.sin(angles)], axis=-1)  # (M, R, 2)
+    # The arcs share their end rays; computed twice they would differ by rounding and could fold the
+    # boundary back on itself where both hit the same edge.
+    dirs[:, n_rays] = dirs[:, n_rays - 1]
+    dirs[:, -1] = dirs[:, 0]
+    # A zero aperture has no sector and a full one no separate ring: no radial step in either case.
+    sector_cap = np.where(half > 0, max(enemies.fov_range, enemies.ring_range), enemies.ring_range)
+    ring_cap = np.where(half < np.pi, enemies.ring_range, sector_cap)
+    caps = np.where(in_sector, sector_cap, ring_cap)
+    dist = np.maximum(_ray_distances(enemies.pos, dirs, caps, np.asarray(edges, dtype=float)), _MIN_RAY)
+    return list(shapely.polygons(enemies.pos[:, None, :] + dist[..., None] * dirs))
 
 
 def visibility_polygon(
@@ -135,86 +245,119 @@ def visibility_polygon(
     edges: np.ndarray,
     n_rays: int = 120,
 ) -> Polygon:
-    """What one enemy sees: its ray-cast sector (apex at the enemy) united with its ray-cast ring."""
-    pos = np.asarray(pos, dtype=float)
-    sector_angles = heading + np.linspace(-aperture / 2, aperture / 2, n_rays)
-    ring_angles = np.linspace(-np.pi, np.pi, max(n_rays // 4, 16), endpoint=False)
-    angles = np.concatenate([sector_angles, ring_angles])
-    ranges = np.concatenate([np.full(len(sector_angles), fov_range), np.full(len(ring_angles), ring_range)])
-    # One batched cast for both shapes: cap each ray at its own range.
-    dist = np.minimum(cast_rays(pos, angles, max(fov_range, ring_range), edges), ranges)
-    pts = pos + dist[:, None] * np.stack([np.cos(angles), np.sin(angles)], axis=1)
-    sector = Polygon(np.vstack([pos[None], pts[: len(sector_angles)]]))
-    ring = Polygon(pts[len(sector_angles) :])
-    return shapely.union(sector.buffer(0), ring.buffer(0))
+    """What one enemy sees (see `visibility_polygons`)."""
+    one = EnemyState(
+        np.asarray(pos, dtype=float).reshape(1, 2), np.array([heading], float), np.array([aperture], float), fov_range, ring_range
+    )
+    return visibility_polygons(one, edges, n_rays)[0]
 
 
-def visibility_polygons(enemies: EnemyState, edges: np.ndarray, n_rays: int = 120) -> list[Polygon]:
-    """One visibility polygon per enemy."""
-    return [
-        visibility_polygon(p, h, a, enemies.fov_range, enemies.ring_range, edges, n_rays)
-        for p, h, a in zip(enemies.pos, enemies.heading, enemies.aperture, strict=True)
-    ]
-
-
-def visibility_union(polygons: list[Polygon]):
+def visibility_union(polygons: Sequence[Polygon]):
     """Union of visibility polygons, prepared for fast repeated point tests (empty geometry if none)."""
-    union = unary_union(polygons) if polygons else Polygon()
+    union = unary_union(list(polygons)) if len(polygons) else Polygon()
     shapely.prepare(union)
     return union
 
 
 def points_in(region, points: np.ndarray) -> np.ndarray:
-    """(P,) bool: which points lie inside a shapely region (boundary counts as inside)."""
+    """(P,) bool: which points lie inside a shapely region, or inside any of a sequence of polygons
+    (boundary counts as inside). Testing the polygons one by one skips building their union."""
     points = np.asarray(points, dtype=float).reshape(-1, 2)
-    if region.is_empty:
+    if isinstance(region, shapely.Geometry):
+        if region.is_empty:
+            return np.zeros(len(points), dtype=bool)
+        return shapely.intersects_xy(region, points[:, 0], points[:, 1])
+    parts = np.asarray(list(region), dtype=object)
+    if len(parts) == 0 or len(points) == 0:
         return np.zeros(len(points), dtype=bool)
-    return shapely.intersects_xy(region, points[:, 0], points[:, 1])
+    return shapely.intersects_xy(parts[:, None], points[None, :, 0], points[None, :, 1]).any(axis=0)
 
 
 class Obstacles:
-    """Convex counter-clockwise obstacle polygons with their edge arrays laid out once per map."""
+    """Convex counter-clockwise obstacle polygons with their edges, bounding boxes and a pymunk query space
+    laid out once per map."""
 
-    def __init__(self, polygons: list[np.ndarray] | tuple[np.ndarray, ...]):
-        self.polygons = [np.asarray(p, dtype=float) for p in polygons]
+    def __init__(self, polygons: Sequence[np.ndarray]):
+        self.polygons = [np.asarray(p, dtype=float).reshape(-1, 2) for p in polygons]
+        for i, poly in enumerate(self.polygons):
+            if len(poly) < 3 or not np.all(np.isfinite(poly)):
+                raise ValueError(f"obstacle {i} needs at least 3 finite vertices, got {poly.tolist()}")
         self.edges = polygon_edges(self.polygons)
         self.offsets = np.cumsum([0] + [len(p) for p in self.polygons[:-1]]).astype(int)
         self._a = self.edges[:, 0]
         self._e = self.edges[:, 1] - self._a
         self._ee = np.maximum((self._e * self._e).sum(-1), _EPS)
         self._owner = np.repeat(np.arange(len(self.polygons)), [len(p) for p in self.polygons])
-        # Single-point queries go to a static pymunk space: one C call beats a dozen small numpy ops.
+        # Plain-float layout for `blocked`: per obstacle its bounding box and its edges as (ax, ay, ex, ey).
+        self._boxes = [
+            (*(p.min(axis=0) - _EPS).tolist(), *(p.max(axis=0) + _EPS).tolist(), np.hstack([p, np.roll(p, -1, 0) - p]).tolist())
+            for p in self.polygons
+        ]
+        # Single-point distance queries go to a static pymunk space: one C call beats a dozen small numpy ops.
         self._space = pymunk.Space()
         for poly in self.polygons:
-            self._space.add(pymunk.Poly(self._space.static_body, [tuple(v) for v in poly]))
+            self._space.add(pymunk.Poly(self._space.static_body, [tuple(v) for v in poly.tolist()]))
         self._filter = pymunk.ShapeFilter()
+
+    def __len__(self) -> int:
+        return len(self.polygons)
+
+    def blocked(self, ax: float, ay: float, bx: float, by: float) -> bool:
+        """Whether the segment a -> b crosses an obstacle edge (`segments_blocked` for one segment, the same
+        arithmetic on plain floats after a bounding-box cull)."""
+        dx, dy = bx - ax, by - ay
+        lox, hix = (ax, bx) if ax <= bx else (bx, ax)
+        loy, hiy = (ay, by) if ay <= by else (by, ay)
+        for x0, y0, x1, y1, edges in self._boxes:
+            if x0 > hix or x1 < lox or y0 > hiy or y1 < loy:
+                continue
+            for px, py, ex, ey in edges:
+                denom = dx * ey - dy * ex
+                if abs(denom) < _EPS:
+                    continue
+                apx, apy = px - ax, py - ay
+                t = (apx * ey - apy * ex) / denom
+                if _END_TOL < t < 1 - _END_TOL and 0 <= (apx * dy - apy * dx) / denom <= 1:
+                    return True
+        return False
+
+    def near_list(self, x: float, y: float, max_distance: float) -> list[tuple[float, float, float]]:
+        """(px, py, signed distance) of the nearest surface point of every obstacle within max_distance of
+        (x, y), as plain floats; the distance is negative inside an obstacle."""
+        hits = self._space.point_query((x, y), max_distance, self._filter)
+        return [(h.point.x, h.point.y, h.distance) for h in hits]
 
     def near(self, point: np.ndarray, max_distance: float) -> tuple[np.ndarray, np.ndarray]:
         """Nearest surface point of every obstacle within max_distance of one point: ((n, 2), (n,)).
 
         Distances are negative inside an obstacle.
         """
-        hits = self._space.point_query((float(point[0]), float(point[1])), max_distance, self._filter)
+        hits = self.near_list(float(point[0]), float(point[1]), max_distance)
         if not hits:
             return np.zeros((0, 2)), np.zeros(0)
-        return np.array([(h.point.x, h.point.y) for h in hits]), np.array([h.distance for h in hits])
+        arr = np.array(hits)
+        return arr[:, :2], arr[:, 2]
 
     def nearest_within(self, point, max_distance: float) -> tuple[tuple[float, float], float] | None:
         """The nearest obstacle surface point within max_distance of one point and its signed distance."""
         hit = self._space.point_query_nearest((float(point[0]), float(point[1])), max_distance, self._filter)
         return None if hit is None else ((hit.point.x, hit.point.y), hit.distance)
 
-    def distance(self, point: np.ndarray) -> float:
+    def distance(self, point) -> float:
         """Signed distance from one point to the nearest obstacle surface (negative inside; inf if none)."""
-        hit = self._space.point_query_nearest((float(point[0]), float(point[1])), np.inf, self._filter)
+        hit = self._space.point_query_nearest((float(point[0]), float(point[1])), math.inf, self._filter)
         return math.inf if hit is None else hit.distance
 
-    def __len__(self) -> int:
-        return len(self.polygons)
+    def contains(self, x: float, y: float) -> bool:
+        """Whether (x, y) lies strictly inside an obstacle."""
+        hit = self._space.point_query_nearest((x, y), 0.0, self._filter)
+        return hit is not None and hit.distance < 0
 
     def nearest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Nearest boundary point of each polygon to each point and the distance: ((P, N, 2), (P, N))."""
         points = np.asarray(points, dtype=float).reshape(-1, 2)
+        if not self.polygons:
+            return np.zeros((len(points), 0, 2)), np.zeros((len(points), 0))
         rel = points[:, None, :] - self._a[None]  # (P, E, 2)
         t = np.clip((rel * self._e).sum(-1) / self._ee, 0.0, 1.0)
         on_edge = self._a + t[..., None] * self._e
@@ -229,6 +372,8 @@ class Obstacles:
     def inside(self, points: np.ndarray) -> np.ndarray:
         """(P, N) bool: point p lies inside (or on) polygon n."""
         points = np.asarray(points, dtype=float).reshape(-1, 2)
+        if not self.polygons:
+            return np.zeros((len(points), 0), dtype=bool)
         rel = points[:, None, :] - self._a[None]
         left = self._e[None, :, 0] * rel[..., 1] - self._e[None, :, 1] * rel[..., 0] >= 0
         return np.logical_and.reduceat(left, self.offsets, axis=1)

@@ -237,10 +237,15 @@ def _validate_batch(batch: Mapping[str, Any]) -> _Batch:
     return _Batch(arrays, metadata)
 
 
-def _nest(row: np.ndarray, levels: tuple[str, ...]) -> Any:
+def _nested_rows(array: np.ndarray, levels: tuple[str, ...]) -> list[Any]:
+    """The JSON value of each row of ``array`` (batch first): numpy scalars or 1-D views that orjson writes
+    as shortest float32 decimals, nested in objects keyed by ``levels``. Views are cut for the whole batch at
+    once, several times faster than walking each row."""
     if not levels:
-        return row
-    return [{levels[0]: _nest(sub, levels[1:])} for sub in row]
+        return list(array)
+    inner = _nested_rows(array.reshape(-1, *array.shape[2:]), levels[1:])
+    n = array.shape[1]
+    return [[{levels[0]: value} for value in inner[i * n:(i + 1) * n]] for i in range(len(array))]
 
 
 def _unnest(value: Any, levels: tuple[str, ...]) -> Any:
@@ -251,13 +256,10 @@ def _unnest(value: Any, levels: tuple[str, ...]) -> Any:
 
 def _encode_rows(batch: _Batch) -> list[bytes]:
     size = batch.size
-    rows = []
-    for i in range(size):
-        message: dict[str, Any] = {**batch.metadata, "batch_row": i, "batch_size": size}
-        for name, field in TRANSITION_FIELDS.items():
-            message[name] = _nest(batch.arrays[name][i], field.levels)
-        rows.append(orjson.dumps(message, option=_JSON_OPTIONS))
-    return rows
+    columns = {name: _nested_rows(batch.arrays[name], field.levels) for name, field in TRANSITION_FIELDS.items()}
+    return [orjson.dumps({**batch.metadata, "batch_row": i, "batch_size": size,
+                          **{name: column[i] for name, column in columns.items()}}, option=_JSON_OPTIONS)
+            for i in range(size)]
 
 
 def encode_transitions(batch: Mapping[str, Any]) -> list[bytes]:
@@ -756,6 +758,11 @@ def _scan(path: Path, report: ReadReport) -> Iterator[tuple[Schema | None, Chann
         report.bytes_total += size
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
+        if size >= 2 * len(_MAGIC):
+            # The summary of a finalized file repeats its channels, so chunks after a corrupt first chunk
+            # (which defines them) still decode.
+            schemas, channels = _summary_channels(f, size)
+            f.seek(len(head))
         position = len(head)
         in_summary = False
         while True:
@@ -794,6 +801,18 @@ def _scan(path: Path, report: ReadReport) -> Iterator[tuple[Schema | None, Chann
                     report.messages += 1
                     report.skipped_messages += 1
         report.bytes_unreadable += size - position
+
+
+def _summary_channels(f: Any, size: int) -> tuple[dict[int, Schema], dict[int, Channel]]:
+    f.seek(size - len(_MAGIC))
+    if f.read() != _MAGIC:
+        return {}, {}
+    try:
+        f.seek(0)
+        summary = make_reader(f).get_summary()
+    except _PARSE_ERRORS:
+        return {}, {}
+    return (dict(summary.schemas), dict(summary.channels)) if summary else ({}, {})
 
 
 def _decode_transition_row(data: bytes) -> tuple[tuple[Any, ...], int, dict[str, np.ndarray]]:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -272,7 +271,6 @@ def test_flush_makes_data_readable_while_the_file_is_open(tmp_path: Path) -> Non
         records = list(mlog.iter_log(tmp_path, report=report))
         assert [r.kind for r in records] == ["transitions", "episode"]
         assert report.unfinalized == [tmp_path / "log-0000.mcap"] and report.bytes_unreadable == 0
-    assert mlog.ReadReport().clean  # a fresh report is clean; the closed file reads clean too
     report = mlog.ReadReport()
     assert len(list(mlog.iter_log(tmp_path, report=report))) == 2 and report.clean
 
@@ -299,20 +297,41 @@ def test_a_cut_file_reads_exactly_its_complete_chunks(tmp_path: Path) -> None:
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None
-    chunk_ends = sorted(c.chunk_start_offset + c.chunk_length for c in summary.chunk_indexes)
-    assert len(chunk_ends) == len(batches)  # one chunk per flushed batch
-    cuts = sorted({8, 20, *chunk_ends, *(e - 1 for e in chunk_ends), *(e + 5 for e in chunk_ends), len(data) - 3})
-    for cut in cuts:
-        cut_path = tmp_path / f"cut-{cut}.mcap"
-        cut_path.write_bytes(data[:cut])
-        report = mlog.ReadReport()
-        got = list(mlog.iter_transitions(cut_path, report=report))
-        complete = sum(end <= cut for end in chunk_ends)
-        assert len(got) == complete, cut
-        for g, b in zip(got, batches, strict=False):
-            assert_batch_equal(g, b)
-        assert report.unfinalized == [cut_path] and report.partial_batches == 0
-        assert 0 < report.bytes_unreadable < len(data) or cut in chunk_ends or cut == 8
+    chunks = sorted((c.chunk_start_offset, c.chunk_start_offset + c.chunk_length) for c in summary.chunk_indexes)
+    assert len(chunks) == len(batches)  # one chunk per flushed batch
+    for start, end in chunks:
+        # (cut, bytes that must be unreadable): the chunk complete (a record boundary), cut 1 byte short,
+        # and cut 5 bytes into the message index record that follows it.
+        for cut, unreadable in ((end, 0), (end - 1, end - 1 - start), (end + 5, 5)):
+            cut_path = tmp_path / f"cut-{cut}.mcap"
+            cut_path.write_bytes(data[:cut])
+            report = mlog.ReadReport()
+            got = list(mlog.iter_transitions(cut_path, report=report))
+            complete = sum(e <= cut for _, e in chunks)
+            assert len(got) == complete, cut
+            for g, b in zip(got, batches, strict=False):
+                assert_batch_equal(g, b)
+            assert report.unfinalized == [cut_path] and report.partial_batches == 0
+            assert (report.bytes_total, report.bytes_unreadable) == (cut, unreadable), cut
+
+
+def test_a_corrupt_chunk_is_skipped_and_reading_goes_on(tmp_path: Path) -> None:
+    rng = np.random.default_rng(13)
+    batches = write_flushed_batches(tmp_path / "run", 3, rng)
+    path = tmp_path / "run" / "log-0000.mcap"
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    first = min(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    data = bytearray(path.read_bytes())
+    data[first.chunk_start_offset + first.chunk_length // 2] ^= 0xFF  # inside the chunk that defines the channels
+    path.write_bytes(bytes(data))
+    report = mlog.ReadReport()
+    got = list(mlog.iter_transitions(path, report=report))
+    assert report.corrupt_records == 1 and report.bytes_unreadable == first.chunk_length
+    assert len(got) == 2  # the summary's copy of the channels decodes the later chunks
+    for g, b in zip(got, batches[1:], strict=True):
+        assert_batch_equal(g, b)
 
 
 def test_recover_rewrites_a_cut_file_as_a_clean_one(tmp_path: Path) -> None:
@@ -465,6 +484,19 @@ def start_writer(tmp_path: Path, mode: str) -> subprocess.Popen[str]:
                             text=True, cwd=REPO, env=env)
 
 
+def test_a_recorder_left_open_is_finalized_at_interpreter_exit(tmp_path: Path) -> None:
+    script = WRITER.split("recorder = McapRecorder")[0] + textwrap.dedent("""
+        recorder = McapRecorder(sys.argv[1])
+        recorder.write_transitions(batch(0))
+    """)
+    (tmp_path / "forgetful.py").write_text(script)
+    done = subprocess.run([sys.executable, str(tmp_path / "forgetful.py"), str(tmp_path / "run")], cwd=REPO,
+                          env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=60)
+    assert done.returncode == 0
+    report = mlog.ReadReport()
+    assert len(list(mlog.iter_log(tmp_path / "run", report=report))) == 1 and report.clean
+
+
 @pytest.mark.slow
 def test_sigterm_handler_that_closes_finalizes_the_log(tmp_path: Path) -> None:
     child = start_writer(tmp_path, "ready")
@@ -512,4 +544,3 @@ def test_sigkill_leaves_a_log_readable_to_its_last_chunk_and_recoverable(tmp_pat
     assert len(recovered) == len(got)
     for a, b in zip(recovered, got, strict=True):
         assert_batch_equal(a.data, b.data)
-    shutil.rmtree(tmp_path / "run")

@@ -104,6 +104,7 @@ class DWAPolicy:
         n_speeds: int = 7,
         n_turns: int = 15,
         horizon: float = 2.0,
+        heading_time: float = 0.75,
         max_turn_rate: float = 2.0,
         w_heading: float = 1.0,
         w_clearance: float = 1.0,
@@ -117,6 +118,9 @@ class DWAPolicy:
         Args:
             n_speeds, n_turns: grid of the dynamic window (speeds x turn rates, before the reachability test).
             horizon: rollout length (s); Fox et al. simulate the arcs for a few seconds.
+            heading_time: the heading term is measured this far (s) into each arc; Fox et al. take the pose
+                after the next interval plus braking, so turning away from an obstacle is not punished for
+                the whole horizon.
             max_turn_rate: |omega| cap (rad/s) of the unicycle model.
             w_heading, w_clearance, w_speed, w_exposure: weights of the four cost terms (each in [0, 1]).
             clearance_cap: clearance (m) beyond which an arc counts as fully clear.
@@ -127,6 +131,7 @@ class DWAPolicy:
             raise ValueError("need n_speeds >= 2, n_turns >= 1 and a positive horizon")
         self.n_speeds, self.n_turns = n_speeds, n_turns
         self.horizon = horizon
+        self.heading_time = heading_time
         self.max_turn_rate = max_turn_rate
         self.weights = np.array([w_heading, w_clearance, w_speed, w_exposure])
         self.clearance_cap = clearance_cap
@@ -138,6 +143,7 @@ class DWAPolicy:
         self.clearance = Clearance(world.obstacles, world.cfg.bounds)
         self.steps = max(1, round(self.horizon / world.cfg.dt))
         self.times = world.cfg.dt * np.arange(2, self.steps + 2)
+        self.heading_index = int(np.clip(round(self.heading_time / world.cfg.dt) - 2, 0, self.steps - 1))
         self.radius = world.cfg.agent_radius + self.safety_margin
         # Rollouts never leave this disc; farther obstacles cannot matter to the clearance term.
         self.reach = self.dynamics.v_max * world.cfg.dt * (self.steps + 1) + self.radius + self.clearance_cap
@@ -153,10 +159,11 @@ class DWAPolicy:
         if not ok.any():
             return dyn.command(np.zeros(2), vel)
         speeds, turns, positions, headings, gap = speeds[ok], turns[ok], positions[ok], headings[ok], gap[ok]
+        h = self.heading_index
         seen = exposure(positions, self.times, world.enemies, world.enemy_velocity, world.obstacle_edges)
         terms = np.stack(
             [
-                heading_cost(positions[:, -1], headings[:, -1], goal),
+                heading_cost(positions[:, h], headings[:, h], goal),
                 clearance_cost(gap.min(axis=1), self.clearance_cap),
                 speed_cost(speeds, dyn.v_max),
                 exposure_cost(seen),
