@@ -7,6 +7,9 @@ enemies that see the agent now; F_ant pushes out of the FoVs enemies are predict
 horizon (the union of predicted FoVs, tested per predicted enemy so the push has a direction); F_esc breaks
 local minima with a tangential push once progress stalls. The world integrates F_tot as the command u:
 v <- sat_vmax(beta v + (1 - beta) u). Works on plain arrays so the 3D bridge reuses it unchanged.
+
+It runs every low-level step on 2-vectors and a handful of enemies, where each small numpy operation costs
+more than the arithmetic, so the terms are computed on plain floats; the public methods return (2,) arrays.
 """
 
 from __future__ import annotations
@@ -17,26 +20,26 @@ from collections import deque
 import numpy as np
 
 from common.config import ControllerConfig
-from common.geometry import EnemyState, Obstacles, seen_by
+from common.geometry import EnemyState, Obstacles, sees_point
+
+Vec = tuple[float, float]
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
-    n = math.hypot(v[0], v[1])
-    return v / n if n > 1e-9 else np.zeros(2)
-
-
-def _out_of_cone(agent: np.ndarray, pos: np.ndarray, heading: np.ndarray) -> np.ndarray:
-    """(M, 2) unit directions that leave each enemy's view fastest: sideways off its axis, and away."""
-    rel = agent - pos
-    axis = np.stack([np.cos(heading), np.sin(heading)], axis=1)
-    along = (rel * axis).sum(axis=1, keepdims=True)
-    lateral = rel - along * axis
-    lat_n = np.hypot(*lateral.T)[:, None]
-    # Dead ahead on the axis: pick the left normal, deterministic.
-    lateral = np.where(lat_n > 1e-6, lateral / np.maximum(lat_n, 1e-9), np.stack([-axis[:, 1], axis[:, 0]], axis=1))
-    away = rel / np.maximum(np.hypot(*rel.T)[:, None], 1e-9)
-    d = lateral + 0.5 * away
-    return d / np.maximum(np.hypot(*d.T)[:, None], 1e-9)
+def _out_of_cone(ax: float, ay: float, ex: float, ey: float, hx: float, hy: float) -> Vec:
+    """Unit direction that leaves the view of an enemy at (ex, ey) facing (hx, hy) fastest, for an agent at
+    (ax, ay): sideways off its axis, and away."""
+    rx, ry = ax - ex, ay - ey
+    along = rx * hx + ry * hy
+    lx, ly = rx - along * hx, ry - along * hy
+    lat = math.hypot(lx, ly)
+    if lat > 1e-6:
+        lx, ly = lx / lat, ly / lat
+    else:  # dead ahead on the axis: pick the left normal, deterministic
+        lx, ly = -hy, hx
+    r = max(math.hypot(rx, ry), 1e-9)
+    dx, dy = lx + 0.5 * (rx / r), ly + 0.5 * (ry / r)
+    n = max(math.hypot(dx, dy), 1e-9)
+    return dx / n, dy / n
 
 
 class PotentialFieldController:
@@ -46,93 +49,128 @@ class PotentialFieldController:
         self.cfg = cfg
         self.v_max = v_max
         self.agent_radius = agent_radius
-        self.bounds = bounds
+        self.bounds = tuple(float(b) for b in bounds)
         self.reset()
 
     def reset(self) -> None:
-        self._recent: deque[np.ndarray] = deque(maxlen=self.cfg.stuck_window)
+        self._recent: deque[Vec] = deque(maxlen=self.cfg.stuck_window)
         self._escape_left = 0
         self._escape_side = 1.0
 
-    def attraction(self, pos: np.ndarray, target: np.ndarray) -> np.ndarray:
-        """F_des: toward the target at twice the speed cap (smoothing beta = 0.9 makes the response slow),
-        fading within 1 m so the agent settles instead of overshooting."""
-        d = target - pos
-        return _unit(d) * 2.0 * self.v_max * min(1.0, math.hypot(*d))
+    # -- the terms on plain floats ---------------------------------------------------------------------
+    def _attraction(self, px: float, py: float, tx: float, ty: float) -> Vec:
+        dx, dy = tx - px, ty - py
+        n = math.hypot(dx, dy)
+        if n <= 1e-9:
+            return 0.0, 0.0
+        fade = min(1.0, n)
+        return dx / n * 2.0 * self.v_max * fade, dy / n * 2.0 * self.v_max * fade
 
-    def obstacle_repulsion(self, pos: np.ndarray, obstacles: Obstacles) -> np.ndarray:
-        """F_obs: (1/s - 1/d0)/s^2 from each obstacle surface and wall within d0 of the agent's surface."""
+    def _obstacle_repulsion(self, px: float, py: float, obstacles: Obstacles) -> Vec:
         cfg = self.cfg
         d0 = cfg.obstacle_influence
         r = self.agent_radius
         x0, y0, x1, y1 = self.bounds
-        near, dist = obstacles.near(pos, d0 + r)
+        near = obstacles.near_list(px, py, d0 + r)
         # Walls as nearest points too.
-        walls = np.array([[x0, pos[1]], [x1, pos[1]], [pos[0], y0], [pos[0], y1]])
-        wall_d = np.array([pos[0] - x0, x1 - pos[0], pos[1] - y0, y1 - pos[1]])
-        keep = wall_d < d0 + r
-        near = np.vstack([near, walls[keep]])
-        dist = np.concatenate([dist, wall_d[keep]])
-        if not len(dist):
-            return np.zeros(2)
-        away = pos - near
-        norm = np.maximum(np.hypot(*away.T), 1e-9)
-        away = away / norm[:, None] * np.sign(dist + 1e-12)[:, None]  # inside an obstacle: push outward
-        s = np.maximum(np.abs(dist) - r, 0.05)
-        mag = np.minimum(cfg.obstacle_gain * (1.0 / s - 1.0 / d0) / s**2, 8.0 * self.v_max)
-        mag = np.where(np.abs(dist) - r < d0, np.maximum(mag, 0.0), 0.0)
-        return (away * mag[:, None]).sum(axis=0)
+        for wx, wy, wd in ((x0, py, px - x0), (x1, py, x1 - px), (px, y0, py - y0), (px, y1, y1 - py)):
+            if wd < d0 + r:
+                near.append((wx, wy, wd))
+        fx = fy = 0.0
+        cap = 8.0 * self.v_max
+        for qx, qy, dist in near:
+            gap = abs(dist) - r
+            if gap >= d0:
+                continue
+            s = max(gap, 0.05)
+            mag = max(min(cfg.obstacle_gain * (1.0 / s - 1.0 / d0) / s**2, cap), 0.0)
+            ax, ay = px - qx, py - qy
+            norm = max(math.hypot(ax, ay), 1e-9)
+            side = math.copysign(1.0, dist + 1e-12)  # inside an obstacle: push outward
+            fx += ax / norm * side * mag
+            fy += ay / norm * side * mag
+        return fx, fy
+
+    def _enemy_repulsion(self, px: float, py: float, enemies: EnemyState, seeing: np.ndarray) -> Vec:
+        fx = fy = 0.0
+        for i in np.asarray(seeing, dtype=int).tolist():
+            ex, ey = enemies.pos[i].tolist()
+            h = float(enemies.heading[i])
+            dx, dy = _out_of_cone(px, py, ex, ey, math.cos(h), math.sin(h))
+            fx += dx
+            fy += dy
+        return self.cfg.enemy_gain * fx, self.cfg.enemy_gain * fy
+
+    def _anticipation(self, px: float, py: float, enemies: EnemyState, enemy_vel: np.ndarray, obstacles: Obstacles) -> Vec:
+        cfg = self.cfg
+        n = cfg.horizon_samples
+        if enemies.count == 0 or n == 0:
+            return 0.0, 0.0
+        fov, ring = float(enemies.fov_range), float(enemies.ring_range)
+        pos, vel = enemies.pos.tolist(), np.asarray(enemy_vel, dtype=float).tolist()
+        heading = np.asarray(enemies.heading, dtype=float)
+        cos_h, sin_h = np.cos(heading).tolist(), np.sin(heading).tolist()
+        cos_half = np.cos(np.clip(enemies.aperture, 0.0, 2 * np.pi) / 2).tolist()
+        fx = fy = 0.0
+        for k in range(1, n + 1):
+            tau = cfg.horizon * k / n
+            weight = 1.0 - (k - 1) / (n + 1)  # nearer predictions weigh more
+            for m, ((ex, ey), (vx, vy)) in enumerate(zip(pos, vel, strict=True)):
+                ex, ey = ex + tau * vx, ey + tau * vy
+                if sees_point(ex, ey, cos_h[m], sin_h[m], cos_half[m], fov, ring, px, py, obstacles):
+                    dx, dy = _out_of_cone(px, py, ex, ey, cos_h[m], sin_h[m])
+                    fx += dx * weight
+                    fy += dy * weight
+        return cfg.ant_gain * fx, cfg.ant_gain * fy
+
+    def _escape(self, px: float, py: float, f_des: Vec, f_obs: Vec, tx: float, ty: float) -> Vec:
+        cfg = self.cfg
+        self._recent.append((px, py))
+        far = math.hypot(tx - px, ty - py) > 1.0
+        tangent = (-f_des[1], f_des[0])
+        if self._escape_left == 0 and far and len(self._recent) == self._recent.maxlen:
+            (sx, sy), (ex, ey) = self._recent[0], self._recent[-1]
+            if math.hypot(ex - sx, ey - sy) < cfg.stuck_progress:
+                self._escape_left = cfg.escape_steps
+                self._escape_side = 1.0 if tangent[0] * f_obs[0] + tangent[1] * f_obs[1] >= 0 else -1.0
+                self._recent.clear()
+        if self._escape_left == 0:
+            return 0.0, 0.0
+        self._escape_left -= 1
+        n = math.hypot(*tangent)
+        if n <= 1e-9:
+            return 0.0, 0.0
+        side = self._escape_side
+        return side * (tangent[0] / n) * 2.0 * self.v_max, side * (tangent[1] / n) * 2.0 * self.v_max
+
+    # -- public API ---------------------------------------------------------------------------------------
+    def attraction(self, pos: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """F_des: toward the target at twice the speed cap (smoothing beta = 0.9 makes the response slow),
+        fading within 1 m so the agent settles instead of overshooting."""
+        return np.array(self._attraction(float(pos[0]), float(pos[1]), float(target[0]), float(target[1])))
+
+    def obstacle_repulsion(self, pos: np.ndarray, obstacles: Obstacles) -> np.ndarray:
+        """F_obs: (1/s - 1/d0)/s^2 from each obstacle surface and wall within d0 of the agent's surface."""
+        return np.array(self._obstacle_repulsion(float(pos[0]), float(pos[1]), obstacles))
 
     def enemy_repulsion(self, pos: np.ndarray, enemies: EnemyState, seeing: np.ndarray) -> np.ndarray:
-        """F_enemy: out of the view of each enemy that sees the agent now."""
-        if len(seeing) == 0:
-            return np.zeros(2)
-        dirs = _out_of_cone(pos, enemies.pos[seeing], enemies.heading[seeing])
-        return self.cfg.enemy_gain * dirs.sum(axis=0)
+        """F_enemy: out of the view of each enemy that sees the agent now (`seeing`: their indices)."""
+        return np.array(self._enemy_repulsion(float(pos[0]), float(pos[1]), enemies, seeing))
 
-    def anticipation(self, pos: np.ndarray, enemies: EnemyState, enemy_vel: np.ndarray, occluders: np.ndarray) -> np.ndarray:
-        """F_ant: out of every predicted FoV (enemies moved along their velocity) that would contain the agent,
-        nearer predictions weighing more."""
-        cfg = self.cfg
-        if enemies.count == 0 or cfg.horizon_samples == 0:
-            return np.zeros(2)
-        n = cfg.horizon_samples
-        taus = cfg.horizon * np.arange(1, n + 1) / n
-        # All predicted poses at once: (n * M) pseudo-enemies.
-        pred = EnemyState(
-            (enemies.pos[None] + taus[:, None, None] * enemy_vel[None]).reshape(-1, 2),
-            np.tile(enemies.heading, n),
-            np.tile(enemies.aperture, n),
-            enemies.fov_range,
-            enemies.ring_range,
-        )
-        hits = np.flatnonzero(seen_by(pos[None], pred, occluders)[0])
-        if len(hits) == 0:
-            return np.zeros(2)
-        weight = 1.0 - (hits // enemies.count) / (n + 1)
-        dirs = _out_of_cone(pos, pred.pos[hits], pred.heading[hits])
-        return cfg.ant_gain * (dirs * weight[:, None]).sum(axis=0)
+    def anticipation(self, pos: np.ndarray, enemies: EnemyState, enemy_vel: np.ndarray, obstacles: Obstacles) -> np.ndarray:
+        """F_ant: out of every predicted FoV (enemies moved along their velocity, `horizon_samples` times over
+        `horizon`) that would contain the agent, nearer predictions weighing more."""
+        return np.array(self._anticipation(float(pos[0]), float(pos[1]), enemies, enemy_vel, obstacles))
 
     def escape(self, pos: np.ndarray, f_des: np.ndarray, f_obs: np.ndarray, target: np.ndarray) -> np.ndarray:
         """F_esc: once the agent has moved less than `stuck_progress` over `stuck_window` steps while still
         away from its target, push tangentially (on the side away from the obstacle) for a while."""
-        cfg = self.cfg
-        self._recent.append(pos.copy())
-        far = math.hypot(*(target - pos)) > 1.0
-        if (
-            self._escape_left == 0
-            and far
-            and len(self._recent) == self._recent.maxlen
-            and math.hypot(*(self._recent[-1] - self._recent[0])) < cfg.stuck_progress
-        ):
-            self._escape_left = cfg.escape_steps
-            tangent = np.array([-f_des[1], f_des[0]])
-            self._escape_side = 1.0 if float(tangent @ f_obs) >= 0 else -1.0
-            self._recent.clear()
-        if self._escape_left == 0:
-            return np.zeros(2)
-        self._escape_left -= 1
-        return self._escape_side * _unit(np.array([-f_des[1], f_des[0]])) * 2.0 * self.v_max
+        return np.array(
+            self._escape(
+                float(pos[0]), float(pos[1]), (float(f_des[0]), float(f_des[1])), (float(f_obs[0]), float(f_obs[1])),
+                float(target[0]), float(target[1]),
+            )
+        )  # fmt: skip
 
     def force(
         self,
@@ -145,9 +183,17 @@ class PotentialFieldController:
     ) -> np.ndarray:
         """F_tot for one low-level step (the command handed to the world's integrator)."""
         cfg = self.cfg
-        f_des = self.attraction(pos, target)
-        f_obs = self.obstacle_repulsion(pos, obstacles)
-        f = cfg.w_des * f_des + cfg.w_obs * f_obs
-        f = f + cfg.w_enemy * self.enemy_repulsion(pos, enemies, seeing)
-        f = f + cfg.w_ant * self.anticipation(pos, enemies, enemy_vel, obstacles.edges)
-        return f + cfg.w_esc * self.escape(pos, f_des, f_obs, target)
+        px, py = float(pos[0]), float(pos[1])
+        tx, ty = float(target[0]), float(target[1])
+        f_des = self._attraction(px, py, tx, ty)
+        f_obs = self._obstacle_repulsion(px, py, obstacles)
+        f_enemy = self._enemy_repulsion(px, py, enemies, seeing)
+        f_ant = self._anticipation(px, py, enemies, enemy_vel, obstacles)
+        f_esc = self._escape(px, py, f_des, f_obs, tx, ty)
+        return np.array(
+            [
+                cfg.w_des * f_des[i] + cfg.w_obs * f_obs[i] + cfg.w_enemy * f_enemy[i] + cfg.w_ant * f_ant[i]
+                + cfg.w_esc * f_esc[i]
+                for i in (0, 1)
+            ]
+        )  # fmt: skip

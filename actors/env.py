@@ -170,14 +170,16 @@ class HavenNavEnv(gym.Env):
 
     def _observe(self) -> dict[str, np.ndarray]:
         world = self.world
-        _, union = world.visibility()
+        pos = world.position
+        # The per-enemy polygons go to the mask as they are: testing 9 points against each is cheaper than
+        # building their union.
         cands: Candidates = make_candidates(
-            world.position, world.goal, world.obstacles, world.map.centroids, union,
+            pos, world.goal, world.obstacles, world.map.centroids, world.visibility_polygons(),
             self.config.candidates, world.cfg.agent_radius,
         )  # fmt: skip
         self.cands = cands
         self.features = candidate_features(
-            world.position, world.velocity, world.goal, cands, world.enemies, world.obstacle_edges, len(world.seeing) > 0
+            pos, world.velocity, world.goal, cands, world.enemies, world.obstacles, len(world.seeing) > 0
         )
         seq, pad = self.history.build(self.features)
         return {"obs": seq, "obs_mask": cands.mask.astype(np.uint8), "pad_mask": pad}

@@ -4,12 +4,14 @@ moving enemies, plus the per-episode metrics of SPEC section 5.
 Every method drives the agent through `World.step(u)`: the one integrator v <- sat_vmax(beta v + (1-beta) u)
 and the one speed cap, so no baseline gets different dynamics. pymunk integrates positions with the
 velocity the contact solver left at the previous step, then solves this step's commanded velocity against
-contacts (semi-implicit Euler): a command takes effect on the position one step later. The map (obstacles) comes from the map
-seed, enemies and their random walk from the episode seed: (map_seed, episode_seed) fixes the episode.
+contacts (semi-implicit Euler): a command takes effect on the position one step later. The map (obstacles)
+comes from the map seed, enemies and their random walk from the episode seed: (map_seed, episode_seed) fixes
+the episode.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -37,9 +39,12 @@ class WorldMap:
     obstacles: tuple[np.ndarray, ...]
     bounds: tuple[float, float, float, float]
 
-    @property
+    @functools.cached_property
     def centroids(self) -> np.ndarray:
-        return centroids(list(self.obstacles))
+        """(N, 2) area centroids of the obstacles (computed once; treat as read-only)."""
+        c = centroids(list(self.obstacles))
+        c.flags.writeable = False
+        return c
 
 
 def generate_map(cfg: WorldConfig, map_seed: int) -> WorldMap:
@@ -107,6 +112,7 @@ class World:
         # Rays stop at walls too, so visibility polygons stay inside the workspace.
         self.ray_edges = np.concatenate([self.obstacle_edges, box_edges(cfg.bounds)])
         self._build_space()
+        self._xy = (float(cfg.start[0]), float(cfg.start[1]))
         self._spawn_enemies()
         self.velocity = np.zeros(2)
         self.t = 0
@@ -117,12 +123,12 @@ class World:
         self.exposure_steps = 0
         self.path_length = 0.0
         self.min_clearance = self.clearance()
-        self.trajectory = [self.position.copy()]
+        self.trajectory = [self.position]
+        """Agent positions (2,) after each step, the start first."""
         self.seeing = self.seen_now()
         """Indices of the enemies that saw the agent after the last step."""
         self.exposed_trace = [len(self.seeing) > 0]
         self._contact = False
-        self._vis_cache: tuple[int, list, object] | None = None
 
     # -- construction ---------------------------------------------------------------------------
     def _build_space(self) -> None:
@@ -138,7 +144,7 @@ class World:
             wall.collision_type, wall.friction, wall.elasticity = _WALL, 0.0, 0.0
             self.space.add(wall)
         for poly in self.map.obstacles:
-            shape = pymunk.Poly(static, [tuple(v) for v in poly])
+            shape = pymunk.Poly(static, [tuple(v) for v in np.asarray(poly).tolist()])
             shape.collision_type, shape.friction, shape.elasticity = _OBSTACLE, 0.0, 0.0
             self.space.add(shape)
         self.body = pymunk.Body(1.0, float("inf"))
@@ -165,53 +171,76 @@ class World:
         rng = self.rng
         m = int(rng.integers(cfg.n_enemies[0], cfg.n_enemies[1] + 1))
         x0, y0, x1, y1 = cfg.bounds
-        start = np.array(cfg.start)
-        pos = []
+        sx, sy = float(cfg.start[0]), float(cfg.start[1])
+        pos: list[tuple[float, float]] = []
         while len(pos) < m:
-            p = np.array([rng.uniform(x0 + 0.5, x1 - 0.5), rng.uniform(y0 + 0.5, y1 - 0.5)])
-            if np.hypot(*(p - start)) < cfg.enemy_spawn_clearance or self._obstacle_distance(p) < 0.5:
+            x, y = float(rng.uniform(x0 + 0.5, x1 - 0.5)), float(rng.uniform(y0 + 0.5, y1 - 0.5))
+            if math.hypot(x - sx, y - sy) < cfg.enemy_spawn_clearance or self.obstacles.distance((x, y)) < 0.5:
                 continue
-            pos.append(p)
-        self.enemy_pos = np.array(pos).reshape(-1, 2)
+            pos.append((x, y))
+        self._enemy_xy = pos
         self.enemy_heading = rng.uniform(-np.pi, np.pi, m)
         self.enemy_aperture = np.deg2rad(cfg.fov_aperture_deg) + rng.uniform(
             -cfg.fov_aperture_jitter, cfg.fov_aperture_jitter, m
         )
+        self._enemies_changed()
+
+    def _enemies_changed(self) -> None:
+        """Drop what was derived from the enemies' previous poses (rebuilt lazily, once per step)."""
+        self.enemy_pos = np.array(self._enemy_xy, dtype=float).reshape(-1, 2)
+        self._enemy_state: EnemyState | None = None
+        self._enemy_vel: np.ndarray | None = None
+        self._vis_polys: list | None = None
+        self._vis_union = None
 
     # -- queries ---------------------------------------------------------------------------------
     @property
     def position(self) -> np.ndarray:
-        p = self.body.position
-        return np.array([p.x, p.y])
+        """The agent's centre (2,), a fresh array."""
+        return np.array(self._xy)
 
     @property
     def enemies(self) -> EnemyState:
-        return EnemyState(
-            self.enemy_pos.copy(), self.enemy_heading.copy(), self.enemy_aperture, self.cfg.fov_range, self.cfg.ring_range
-        )
+        """The enemies now (one snapshot per step, shared by every caller: treat it as read-only)."""
+        if self._enemy_state is None:
+            cfg = self.cfg
+            self._enemy_state = EnemyState(
+                self.enemy_pos.copy(), self.enemy_heading.copy(), self.enemy_aperture, cfg.fov_range, cfg.ring_range
+            )
+        return self._enemy_state
 
     @property
     def enemy_velocity(self) -> np.ndarray:
-        return self.cfg.enemy_speed * np.stack([np.cos(self.enemy_heading), np.sin(self.enemy_heading)], axis=1)
-
-    def _obstacle_distance(self, p: np.ndarray) -> float:
-        """Distance from p to the nearest obstacle surface (negative inside one)."""
-        return self.obstacles.distance(p)
+        """(M, 2) enemy velocities now (shared per step like `enemies`)."""
+        if self._enemy_vel is None:
+            h = self.enemy_heading
+            self._enemy_vel = self.cfg.enemy_speed * np.stack([np.cos(h), np.sin(h)], axis=1)
+        return self._enemy_vel
 
     def clearance(self) -> float:
         """Distance from the agent's surface to the nearest obstacle (walls are bounds, not obstacles)."""
-        return self._obstacle_distance(self.position) - self.cfg.agent_radius
+        return self.obstacles.distance(self._xy) - self.cfg.agent_radius
 
     def seen_now(self) -> np.ndarray:
         """Indices of the enemies that see the agent now."""
-        return np.flatnonzero(seen_by(self.position[None], self.enemies, self.obstacle_edges)[0])
+        return np.flatnonzero(seen_by(np.array([self._xy]), self.enemies, self.obstacles)[0])
+
+    def visibility_polygons(self) -> list:
+        """One visibility polygon per enemy (shapely), built at most once per step."""
+        if self._vis_polys is None:
+            self._vis_polys = visibility_polygons(self.enemies, self.ray_edges, self.cfg.n_rays)
+        return self._vis_polys
 
     def visibility(self):
-        """(per-enemy visibility polygons, their prepared union), rebuilt at most once per step."""
-        if self._vis_cache is None or self._vis_cache[0] != self.t:
-            polys = visibility_polygons(self.enemies, self.ray_edges, self.cfg.n_rays)
-            self._vis_cache = (self.t, polys, visibility_union(polys))
-        return self._vis_cache[1], self._vis_cache[2]
+        """(per-enemy visibility polygons, their prepared union), each built at most once per step.
+
+        The union costs more than the polygons; point tests can take the polygon list instead
+        (`common.geometry.points_in` accepts either).
+        """
+        polys = self.visibility_polygons()
+        if self._vis_union is None:
+            self._vis_union = visibility_union(polys)
+        return polys, self._vis_union
 
     # -- dynamics ----------------------------------------------------------------------------------
     def step(self, u: np.ndarray) -> StepResult:
@@ -219,37 +248,47 @@ class World:
         if self.done:
             raise RuntimeError("episode is over; make a new World")
         cfg = self.cfg
-        u = np.asarray(u, dtype=float)
-        if u.shape != (2,) or not np.all(np.isfinite(u)):
+        try:
+            arr = np.asarray(u, dtype=float)
+        except (TypeError, ValueError):
+            arr = None
+        if arr is None or arr.shape != (2,) or not all(math.isfinite(c) for c in arr.tolist()):
             raise ValueError(f"command must be 2 finite numbers, got {u!r}")
-        v = cfg.smoothing * self.velocity + (1 - cfg.smoothing) * u
-        speed = math.hypot(*v)
+        ux, uy = arr.tolist()
+        beta = cfg.smoothing
+        vx, vy = self.velocity.tolist()
+        vx, vy = beta * vx + (1 - beta) * ux, beta * vy + (1 - beta) * uy
+        speed = math.hypot(vx, vy)
         if speed > cfg.v_max:
-            v *= cfg.v_max / speed
-        before = self.position
+            vx, vy = vx * (cfg.v_max / speed), vy * (cfg.v_max / speed)
+        bx, by = self._xy
         self._contact = False
-        self._command = (float(v[0]), float(v[1]))
+        self._command = (vx, vy)
         self.space.step(cfg.dt)
-        after = self.position
+        p = self.body.position
+        self._xy = ax, ay = p.x, p.y
         # Contacts can only slow the disc down; the state velocity is what it really did, still capped.
-        self.velocity = np.array([self.body.velocity.x, self.body.velocity.y])
-        speed = math.hypot(*self.velocity)
+        v = self.body.velocity
+        vx, vy = v.x, v.y
+        speed = math.hypot(vx, vy)
         if speed > cfg.v_max:
-            self.velocity *= cfg.v_max / speed
+            vx, vy = vx * (cfg.v_max / speed), vy * (cfg.v_max / speed)
+        self.velocity = np.array([vx, vy])
         self._move_enemies()
         self.t += 1
 
         self.seeing = self.seen_now()
         seen = len(self.seeing) > 0
         collision = self._contact
-        self.path_length += float(math.hypot(*(after - before)))
-        self.exposure_steps += int(seen)
-        self.collision_steps += int(collision)
+        self.path_length += math.hypot(ax - bx, ay - by)
+        self.exposure_steps += seen
+        self.collision_steps += collision
         self.collided |= collision
         self.min_clearance = min(self.min_clearance, self.clearance())
-        self.trajectory.append(after)
+        self.trajectory.append(np.array(self._xy))
         self.exposed_trace.append(seen)
-        reached = bool(math.hypot(*(after - self.goal)) <= cfg.goal_radius)
+        gx, gy = self.cfg.goal
+        reached = math.hypot(ax - gx, ay - gy) <= cfg.goal_radius
         self.success |= reached
         terminated = reached or (collision and cfg.end_on_collision)
         truncated = not terminated and self.t >= cfg.max_steps
@@ -265,11 +304,12 @@ class World:
         x0, y0, x1, y1 = cfg.bounds
         step = cfg.enemy_speed * cfg.dt
         reach = cfg.enemy_obstacle_repulsion
-        noise = self.rng.normal(0.0, cfg.enemy_turn_std, len(self.enemy_pos))
-        for i in range(len(self.enemy_pos)):
-            x, y = float(self.enemy_pos[i, 0]), float(self.enemy_pos[i, 1])
-            h = float(self.enemy_heading[i] + noise[i])
-            hit = self.obstacles.nearest_within((x, y), reach)
+        obstacles = self.obstacles
+        noise = self.rng.normal(0.0, cfg.enemy_turn_std, len(self._enemy_xy)).tolist()
+        headings = self.enemy_heading.tolist()
+        for i, (x, y) in enumerate(self._enemy_xy):
+            h = headings[i] + noise[i]
+            hit = obstacles.nearest_within((x, y), reach)
             if hit is not None:
                 (nx, ny), d = hit
                 want = math.atan2(y - ny, x - nx)
@@ -279,10 +319,13 @@ class World:
                 h, nx = math.pi - h, x
             if ny < y0 or ny > y1:
                 h, ny = -h, y
-            if self.obstacles.distance((nx, ny)) < 0:  # never walk into an obstacle: turn around
+            # Never walk into an obstacle: turn around. Only possible with one within `reach` of the old pose.
+            if (hit is not None or step >= reach) and obstacles.contains(nx, ny):
                 h, nx, ny = h + math.pi, x, y
-            self.enemy_pos[i] = (nx, ny)
-            self.enemy_heading[i] = (h + math.pi) % (2 * math.pi) - math.pi
+            self._enemy_xy[i] = (nx, ny)
+            headings[i] = (h + math.pi) % (2 * math.pi) - math.pi
+        self.enemy_heading = np.array(headings)
+        self._enemies_changed()
 
     # -- metrics ----------------------------------------------------------------------------------
     def metrics(self) -> dict[str, float]:
@@ -301,4 +344,3 @@ class World:
             "min_clearance": self.min_clearance,
             "steps": float(self.t),
         }
-

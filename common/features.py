@@ -67,8 +67,8 @@ def make_candidates(
 
     Masked: an obstacle candidate closer than `min_distance` to the agent, one farther from the agent than
     the goal is, a near-duplicate of an earlier valid candidate, one whose approach point lies in the union
-    of current enemy visibility polygons (`visible_region`). The goal is never masked, so there is always a
-    valid action.
+    of current enemy visibility polygons (`visible_region`: that union as a shapely geometry, or the
+    polygons themselves, see `points_in`). The goal is never masked, so there is always a valid action.
     """
     C = cfg.max_candidates
     points = np.zeros((C, 2))
@@ -106,13 +106,14 @@ def candidate_features(
     goal: np.ndarray,
     cands: Candidates,
     enemies: EnemyState,
-    occluders: np.ndarray,
+    occluders: Obstacles | np.ndarray,
     seen: bool,
 ) -> np.ndarray:
     """(C, 16) float32 features in the SPEC's order; padded slots are zeros.
 
     n_vis and d_min_enemy are measured at each candidate's approach point (SPEC section 2): a centroid lies
-    inside its own obstacle, so nothing ever sees it. `occluders` are the obstacle edges (E, 2, 2).
+    inside its own obstacle, so nothing ever sees it. `occluders` are the obstacles (an `Obstacles`, or their
+    edges (E, 2, 2), see `seen_by`).
     """
     C = cands.count
     f = np.zeros((C, N_FEATURES), dtype=np.float64)

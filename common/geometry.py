@@ -134,8 +134,21 @@ def seen_by(points: np.ndarray, enemies: EnemyState, occluders: "np.ndarray | Ob
     return out
 
 
+def sees_point(
+    ex: float, ey: float, hx: float, hy: float, cos_half: float, fov_range: float, ring_range: float,
+    px: float, py: float, obstacles: "Obstacles",
+) -> bool:
+    """One (enemy, point) pair of `seen_by` on plain floats, the same arithmetic as `in_field_of_view`: an
+    enemy at (ex, ey) facing the unit vector (hx, hy) with cos(aperture / 2) = cos_half sees (px, py)."""
+    dx, dy = px - ex, py - ey
+    dist = math.sqrt(dx * dx + dy * dy)
+    if dist <= ring_range or (dist <= fov_range and dx * hx + dy * hy >= dist * cos_half):
+        return not obstacles.blocked(ex, ey, px, py)
+    return False
+
+
 def _seen_by_scalar(points: np.ndarray, enemies: EnemyState, obstacles: "Obstacles") -> np.ndarray:
-    """`seen_by` as plain-float loops: the same arithmetic as `in_field_of_view`, element by element."""
+    """`seen_by` as plain-float loops over `sees_point`."""
     out = np.zeros((len(points), enemies.count), dtype=bool)
     fov, ring = float(enemies.fov_range), float(enemies.ring_range)
     pts = points.tolist()
@@ -145,10 +158,7 @@ def _seen_by_scalar(points: np.ndarray, enemies: EnemyState, obstacles: "Obstacl
     for m, (ex, ey) in enumerate(enemies.pos.tolist()):
         hx, hy, c = cos_h[m], sin_h[m], cos_half[m]
         for p, (px, py) in enumerate(pts):
-            dx, dy = px - ex, py - ey
-            dist = math.sqrt(dx * dx + dy * dy)
-            if dist <= ring or (dist <= fov and dx * hx + dy * hy >= dist * c):
-                out[p, m] = not obstacles.blocked(ex, ey, px, py)
+            out[p, m] = sees_point(ex, ey, hx, hy, c, fov, ring, px, py, obstacles)
     return out
 
 

@@ -19,7 +19,7 @@ read back as NaN (``time_to_goal`` of a failed episode is the expected case; non
 are counted in ``RecorderStats.nonfinite_values``). That ``null`` is the one place a message leaves its
 schema's letter: Foxglove rejects a schema whose field type is ``["number", "null"]``.
 
-Hot path. ``write_*`` validates and copies on the caller's thread (tens of microseconds per batch) and hands
+Hot path. ``write_*`` validates and copies on the caller's thread (a few microseconds per transition) and hands
 the work to one background thread, which JSON-encodes, compresses and writes. The hand-off queue is bounded:
 when it is full the caller blocks (backpressure, with a logged warning and ``RecorderStats.blocked_*``), so
 nothing is dropped. ``bench/log.py`` prints the figures behind this choice.
@@ -56,7 +56,7 @@ import threading
 import time
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 import orjson
@@ -67,6 +67,7 @@ from mcap.opcode import Opcode
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import breakup_chunk
+from mcap.summary import Summary
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
@@ -111,14 +112,14 @@ _F4, _U1, _I8 = np.dtype("<f4"), np.dtype("u1"), np.dtype("<i8")
 _OBS_LEVELS = ("history", "features")
 TRANSITION_FIELDS: dict[str, ArrayField] = {
     "obs": ArrayField(_F4, 3, _OBS_LEVELS, "(C, k, 16) float32: obs[c].history[j].features of candidate c"),
-    "obs_mask": ArrayField(_U1, 1, (), "(C,) uint8: 1 where candidate c is valid"),
-    "pad_mask": ArrayField(_U1, 1, (), "(k,) uint8: 1 where history step j is padding"),
+    "obs_mask": ArrayField(_U1, 1, (), "(C,) uint8: validity mask of the candidates (SPEC 2)"),
+    "pad_mask": ArrayField(_U1, 1, (), "(k,) uint8: padding mask of the history steps (SPEC 2)"),
     "action": ArrayField(_I8, 0, (), "int64: index of the chosen candidate"),
     "reward": ArrayField(_F4, 0, (), "float32: SMDP return over the decision"),
     "discount": ArrayField(_F4, 0, (), "float32: gamma^tau"),
     "next_obs": ArrayField(_F4, 3, _OBS_LEVELS, "(C, k, 16) float32: features at the next decision"),
-    "next_obs_mask": ArrayField(_U1, 1, (), "(C,) uint8: validity at the next decision"),
-    "next_pad_mask": ArrayField(_U1, 1, (), "(k,) uint8: padding at the next decision"),
+    "next_obs_mask": ArrayField(_U1, 1, (), "(C,) uint8: candidate validity at the next decision"),
+    "next_pad_mask": ArrayField(_U1, 1, (), "(k,) uint8: history padding at the next decision"),
     "terminal": ArrayField(_U1, 0, (), "uint8: 1 if the episode ended in a terminal state"),
     "truncated": ArrayField(_U1, 0, (), "uint8: 1 if the episode was cut by the step cap"),
     "priority": ArrayField(_F4, 0, (), "float32: initial replay priority from the actor"),
@@ -530,11 +531,13 @@ class McapRecorder:
     def _put(self, item: tuple[Any, ...], closing: bool = False) -> None:
         try:
             with self._lock:
-                if self._closed and not closing:
-                    raise RecorderClosedError("the MCAP recorder is closed")
-                self._raise_if_failed()
                 self._busy = threading.get_ident()
                 try:
+                    # Checked once busy is set: a close() from a signal handler before this line has already
+                    # queued its sentinel; one after it waits for this item (see close).
+                    if self._closed and not closing:
+                        raise RecorderClosedError("the MCAP recorder is closed")
+                    self._raise_if_failed()
                     self._enqueue(item)
                 finally:
                     self._busy = None
@@ -747,22 +750,40 @@ def _records_of(opcode: int, body: bytes) -> list[Schema | Channel | Message]:
     return []  # header, metadata, attachments, message indexes: nothing to decode
 
 
+def _read_magic(f: BinaryIO, path: Path) -> bytes:
+    head = f.read(len(_MAGIC))
+    if head != _MAGIC[: len(head)]:  # a shorter prefix of the magic is a file cut right after creation
+        raise LogError(f"{path}: not an MCAP file (it does not start with the MCAP magic)")
+    return head
+
+
+def _read_summary(f: BinaryIO, size: int) -> Summary | None:
+    """The summary section of a finalized file; None for a file cut short, or one without a summary."""
+    if size < 2 * len(_MAGIC):
+        return None
+    f.seek(size - len(_MAGIC))
+    if f.read(len(_MAGIC)) != _MAGIC:
+        return None
+    try:
+        f.seek(0)
+        return make_reader(f).get_summary()
+    except _PARSE_ERRORS:
+        return None
+
+
 def _scan(path: Path, report: ReadReport) -> Iterator[tuple[Schema | None, Channel, Message]]:
     """The messages of one MCAP file in file order, from a linear scan that stops at the last complete
     record (so a file cut by a crash reads to its last complete chunk) and steps over corrupt records."""
     with open(path, "rb") as f:
         size = os.fstat(f.fileno()).st_size
-        head = f.read(len(_MAGIC))
-        if head != _MAGIC[: len(head)]:  # a shorter prefix of the magic is a file cut right after creation
-            raise LogError(f"{path}: not an MCAP file (it does not start with the MCAP magic)")
+        head = _read_magic(f, path)
         report.bytes_total += size
-        schemas: dict[int, Schema] = {}
-        channels: dict[int, Channel] = {}
-        if size >= 2 * len(_MAGIC):
-            # The summary of a finalized file repeats its channels, so chunks after a corrupt first chunk
-            # (which defines them) still decode.
-            schemas, channels = _summary_channels(f, size)
-            f.seek(len(head))
+        # The summary of a finalized file repeats its channels, so chunks after a corrupt first chunk (which
+        # defines them) still decode.
+        summary = _read_summary(f, size)
+        schemas = dict(summary.schemas) if summary else {}
+        channels = dict(summary.channels) if summary else {}
+        f.seek(len(head))
         position = len(head)
         in_summary = False
         while True:
@@ -801,18 +822,6 @@ def _scan(path: Path, report: ReadReport) -> Iterator[tuple[Schema | None, Chann
                     report.messages += 1
                     report.skipped_messages += 1
         report.bytes_unreadable += size - position
-
-
-def _summary_channels(f: Any, size: int) -> tuple[dict[int, Schema], dict[int, Channel]]:
-    f.seek(size - len(_MAGIC))
-    if f.read() != _MAGIC:
-        return {}, {}
-    try:
-        f.seek(0)
-        summary = make_reader(f).get_summary()
-    except _PARSE_ERRORS:
-        return {}, {}
-    return (dict(summary.schemas), dict(summary.channels)) if summary else ({}, {})
 
 
 def _decode_transition_row(data: bytes) -> tuple[tuple[Any, ...], int, dict[str, np.ndarray]]:
@@ -897,6 +906,9 @@ def iter_log(source: str | os.PathLike[str] | Iterable[str | os.PathLike[str]], 
         raise ValueError(f"unknown kinds {sorted(wanted - set(_KINDS.values()))}")
     report = ReadReport() if report is None else report
     paths = log_files(source)
+    for path in paths:  # fail before yielding anything rather than halfway through a run
+        with open(path, "rb") as f:
+            _read_magic(f, path)
     report.files.extend(paths)
     batches = _BatchAssembler(report)
     for path in paths:
@@ -992,25 +1004,20 @@ class _FileInfo:
 
 
 def _file_info(path: Path) -> _FileInfo:
-    size = path.stat().st_size
+    """Counts and time range of one file: from its summary if it is finalized, else from a scan."""
     with open(path, "rb") as f:
-        if size >= 2 * len(_MAGIC):
-            f.seek(-len(_MAGIC), os.SEEK_END)
-            if f.read() == _MAGIC:
-                try:  # a finalized file: its summary has the counts, no need to decompress
-                    f.seek(0)
-                    summary = make_reader(f).get_summary()
-                except _PARSE_ERRORS:
-                    summary = None
-                if summary is not None and summary.statistics is not None:
-                    stats = summary.statistics
-                    counts = {summary.channels[cid].topic: n for cid, n in stats.channel_message_counts.items()
-                              if cid in summary.channels}
-                    has_messages = stats.message_count > 0
-                    return _FileInfo(path, size, True, 0, counts, stats.message_start_time if has_messages
-                                     else None, stats.message_end_time if has_messages else None)
+        size = os.fstat(f.fileno()).st_size
+        _read_magic(f, path)
+        summary = _read_summary(f, size)
+    if summary is not None and summary.statistics is not None:
+        stats = summary.statistics
+        counts = {summary.channels[cid].topic: n for cid, n in stats.channel_message_counts.items()
+                  if cid in summary.channels}
+        if not stats.message_count:
+            return _FileInfo(path, size, True, 0, counts, None, None)
+        return _FileInfo(path, size, True, 0, counts, stats.message_start_time, stats.message_end_time)
     report = ReadReport(files=[path])
-    counts: dict[str, int] = {}
+    counts = {}
     start = end = None
     for _, channel, message in _scan(path, report):
         counts[channel.topic] = counts.get(channel.topic, 0) + 1
@@ -1022,12 +1029,12 @@ def _file_info(path: Path) -> _FileInfo:
 def _human_bytes(n: int) -> str:
     if n < 1024:
         return f"{n} B"
-    value, unit = float(n), "B"
-    for unit in ("KiB", "MiB", "GiB"):
-        value /= 1024
+    value = n / 1024
+    for unit in ("KiB", "MiB"):
         if value < 1024:
-            break
-    return f"{value:.1f} {unit}"
+            return f"{value:.1f} {unit}"
+        value /= 1024
+    return f"{value:.1f} GiB"
 
 
 def _utc(ns: int) -> str:
@@ -1035,13 +1042,22 @@ def _utc(ns: int) -> str:
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
-    infos = [_file_info(p) for p in log_files(args.paths)]
+    infos = []
+    failed = False
+    for path in log_files(args.paths):
+        try:
+            info = _file_info(path)
+        except (LogError, OSError) as exc:  # report it and go on with the other files
+            print(f"error: {exc}", file=sys.stderr)
+            failed = True
+            continue
+        infos.append(info)
+        state = "finalized" if info.finalized else "NOT finalized (recover it)"
+        if info.unreadable:
+            state += f", {_human_bytes(info.unreadable)} unreadable"
+        print(f"{info.path}  {_human_bytes(info.size)}  {state}")
     totals: dict[str, int] = {}
     for info in infos:
-        state = "finalized" if info.finalized else (
-            f"NOT finalized, {_human_bytes(info.unreadable)} unreadable (recover it)" if info.unreadable
-            else "NOT finalized (recover it)")
-        print(f"{info.path}  {_human_bytes(info.size)}  {state}")
         for topic, n in info.counts.items():
             totals[topic] = totals.get(topic, 0) + n
     print("channel        messages")
@@ -1053,7 +1069,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
         print(f"time range     {_utc(min(starts))} .. {_utc(max(ends))} ({(max(ends) - min(starts)) / 1e9:.3f} s)")
     else:
         print("time range     (no messages)")
-    return 0
+    return 1 if failed else 0
 
 
 def _cmd_recover(args: argparse.Namespace) -> int:

@@ -425,6 +425,14 @@ def test_cli_info_recover_and_clear_errors(tmp_path: Path, capsys: pytest.Captur
     assert mlog.main(["info", str(tmp_path / "emptydir")]) == 1
     assert "no log-NNNN.mcap files" in capsys.readouterr().err
 
+    # A run directory with one bad file: info reports it and goes on; the reader refuses before yielding.
+    (tmp_path / "run" / "log-0001.mcap").write_bytes(b"garbage!" * 4)
+    assert mlog.main(["info", str(tmp_path / "run")]) == 1
+    captured = capsys.readouterr()
+    assert "log-0001.mcap: not an MCAP file" in captured.err and "/transitions   9" in captured.out
+    with pytest.raises(mlog.LogError, match="log-0001.mcap: not an MCAP file"):
+        next(mlog.iter_log(tmp_path / "run"))
+
 
 def run_module(*args: str) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "PYTHONPATH": str(REPO)}

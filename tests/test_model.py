@@ -228,15 +228,16 @@ def test_masked_argmax_batch_and_errors() -> None:
 
 
 @pytest.mark.parametrize(
-    ("gap", "expected"),
-    [(0.10, 0), (0.149, 0), (0.15, 0), (0.151, 1), (0.30, 1)],
+    ("gap", "keeps"),
+    [(0.10, True), (0.149, True), (0.15, True), (0.151, False), (0.30, False)],
 )
-def test_hysteresis_switches_exactly_beyond_the_bonus(gap: float, expected: int) -> None:
-    q = np.array([1.0, 1.0 + gap, 0.0, -1.0])
+def test_hysteresis_switches_exactly_beyond_the_bonus(gap: float, keeps: bool) -> None:
+    # The previous subgoal (2) trails candidate 0 by `gap`; an exact tie after the bonus keeps it.
+    q = np.array([1.0 + gap, 0.0, 1.0, 7.0])
     mask = np.array([1, 1, 1, 0], dtype=np.uint8)
-    assert select_subgoal(q, mask, prev=0) == expected
-    assert select_subgoal(q, mask, prev=None) == 1  # no bonus: the plain masked argmax
-    assert select_subgoal(q, mask, prev=0, hysteresis=0.0) == 1
+    assert select_subgoal(q, mask, prev=2) == (2 if keeps else 0)
+    assert select_subgoal(q, mask, prev=None) == 0  # no bonus: the plain masked argmax
+    assert select_subgoal(q, mask, prev=2, hysteresis=0.0) == 0
 
 
 def test_hysteresis_ignores_a_previous_subgoal_that_is_no_longer_valid() -> None:

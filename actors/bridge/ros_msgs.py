@@ -6,9 +6,10 @@ then the payload). This module turns those bytes into numpy arrays and plain tup
 - ``sensor_msgs/msg/PointCloud2`` -> ``(N, 3) float32`` points, decoded through each field's name, offset and
   datatype, the point and row steps, the cloud's height and its endianness (never assuming packed x, y, z);
 - ``nav_msgs/msg/Odometry`` -> ``(x, y, yaw, vx, vy)`` in the odometry (map) frame;
-- ``geometry_msgs/msg/Twist`` <-> ``(v, omega)``.
+- ``geometry_msgs/msg/Twist`` <-> ``(v, omega)``;
+- ``geometry_msgs/msg/PoseStamped`` (a goal, as RViz's "2D Goal Pose" publishes it) <-> ``(x, y, yaw)``.
 
-The encoders (``make_pointcloud2``, ``make_odometry``, ``twist_cdr``) exist for tests and the simulated robot.
+The encoders (``make_pointcloud2``, ``make_odometry``, ``twist_cdr``, ``pose_stamped_cdr``) exist for tests and the simulated robot.
 Serialization is rosbags' typestore; the message layouts are the same in every ROS 2 distribution since
 Foxy, so one store (Humble) serves them all. Malformed input raises ``ValueError`` with the reason.
 """
@@ -28,6 +29,7 @@ TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
 ODOMETRY = "nav_msgs/msg/Odometry"
 TWIST = "geometry_msgs/msg/Twist"
+POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 
 _T = TYPESTORE.types
 PointField = _T["sensor_msgs/msg/PointField"]
@@ -313,3 +315,24 @@ def make_twist(v: float, omega: float) -> Any:
 def twist_cdr(v: float, omega: float) -> bytes:
     """CDR bytes of a ``geometry_msgs/msg/Twist`` command ``(v, omega)``, ready to publish."""
     return serialize(make_twist(v, omega))
+
+
+def decode_pose_stamped(raw: bytes | bytearray | memoryview) -> tuple[float, float, float]:
+    """CDR bytes of a ``geometry_msgs/msg/PoseStamped`` -> planar ``(x, y, yaw)``; ValueError if not finite."""
+    msg = deserialize(raw, POSE_STAMPED)
+    position, q = msg.pose.position, msg.pose.orientation
+    values = [position.x, position.y, q.x, q.y, q.z, q.w]
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError(f"PoseStamped holds non-finite values: {values}")
+    if q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w < 1e-12:
+        return float(position.x), float(position.y), 0.0  # a goal sent as a bare position: no heading
+    return float(position.x), float(position.y), yaw_from_quaternion(q.x, q.y, q.z, q.w)
+
+
+def pose_stamped_cdr(x: float, y: float, yaw: float = 0.0, *, frame_id: str = "odom", stamp: float = 0.0) -> bytes:
+    """CDR bytes of a ``geometry_msgs/msg/PoseStamped`` at ``(x, y)`` with heading ``yaw`` (a goal)."""
+    pose = _T["geometry_msgs/msg/Pose"](
+        position=_T["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0),
+        orientation=_T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)),
+    )
+    return serialize(_T[POSE_STAMPED](header=_header(frame_id, stamp), pose=pose))

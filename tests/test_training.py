@@ -1,0 +1,146 @@
+"""The training system end to end: actor and learner over real Zenoh sessions on loopback, serial mode, the
+MCAP log and checkpoints of a run, resume."""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from actors.actor import Actor, Evaluator, epsilon_at
+from common.checkpoint import CheckpointError, load_dtqn
+from common.config import ActorConfig, EnvConfig, LearnerConfig, ReplayConfig, WorldConfig, ZenohConfig
+from common.link import LocalLink, ZenohActorLink, ZenohLearnerLink
+from common.wire import Keys
+from common.zenoh_session import free_tcp_endpoint, open_session, wait_for_peer
+from learner.__main__ import run
+from learner.learner import Learner
+from learner.log import iter_log
+
+FAST_WORLD = WorldConfig(max_steps=200)
+
+
+def small_config(run_dir, **overrides) -> LearnerConfig:
+    actor = ActorConfig(publish_batch=16, env=EnvConfig(world=FAST_WORLD), eval_maps=(100, 102))
+    cfg = LearnerConfig(
+        run_dir=str(run_dir),
+        replay=ReplayConfig(capacity=5_000, min_size=64, samples_per_insert=4.0),
+        publish_every=5,
+        progress_seconds=0.5,
+        actor=actor,
+    )
+    return dataclasses.replace(cfg, **overrides)
+
+
+def test_actor_and_learner_exchange_transitions_and_weights_over_zenoh(tmp_path):
+    endpoint = free_tcp_endpoint()
+    zcfg = ZenohConfig(namespace="haven/test-e2e", endpoint=endpoint)
+    cfg = small_config(tmp_path, zenoh=zcfg)
+    keys = Keys(zcfg.namespace)
+    learner_session = open_session(zcfg, "learner")
+    actor_session = open_session(zcfg, "actor")
+    learner_link = ZenohLearnerLink(learner_session, keys)
+    actor_link = ZenohActorLink(actor_session, keys, "e2e-0")
+    try:
+        assert wait_for_peer(actor_session)
+        learner = Learner(cfg, learner_link, tmp_path)
+        learner.publish_weights()
+        actor = Actor(cfg.actor, 0, actor_link, "e2e-0")
+        deadline = time.monotonic() + 90
+        versions = []
+        while time.monotonic() < deadline and (learner.dqn.updates < 20 or actor.client.version < 3):
+            actor.step()
+            learner.step()
+            versions.append(actor.client.version)
+        assert learner.accepted > 0 and sum(learner.dropped.values()) == 0
+        assert learner.dqn.updates >= 20
+        assert actor.client.version >= 3, "the actor never saw new weights"
+        assert versions == sorted(versions), "weights versions went backwards"
+        assert "e2e-0" in learner.alive
+        stamped = learner.replay.inserted
+        assert stamped == learner.accepted
+    finally:
+        actor_link.close()
+        actor_session.close()
+        # The learner sees the actor leave once its liveliness token goes away.
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and "e2e-0" in learner.alive:
+            learner.ingest()
+            time.sleep(0.05)
+        assert "e2e-0" not in learner.alive
+        learner_link.close()
+        learner_session.close()
+
+
+def test_actor_buffers_a_bounded_amount_while_no_learner(tmp_path):
+    """No learner: keep acting with the last weights, keep at most max_buffered transitions, count drops."""
+
+    class NoLearner(LocalLink):
+        def learner_alive(self) -> bool:
+            return False
+
+    cfg = dataclasses.replace(small_config(tmp_path).actor, max_buffered=40, publish_batch=8)
+    link = NoLearner()
+    actor = Actor(cfg, 0, link, "lonely-0")
+    for _ in range(120):
+        actor.step()
+    assert actor.buffered <= 40
+    assert actor.dropped > 0
+    assert actor.buffered + actor.dropped + len(actor.adder) == actor.decisions
+    assert link.take_transitions(100) == []
+
+
+def test_serial_run_writes_checkpoint_log_metrics_and_resumes(tmp_path):
+    cfg = small_config(tmp_path / "run", serial=True, max_updates=30)
+    first = run(cfg, threading.Event())
+    assert first.dqn.updates == 30
+    run_dir = tmp_path / "run"
+    for name in ("checkpoint.pt", "metrics.csv", "run-learner.json", "learning_curve.png"):
+        assert (run_dir / name).exists(), name
+    kinds = [rec.kind for rec in iter_log(run_dir / "log")]
+    assert kinds.count("transitions") > 0 and "episode" in kinds
+    model = load_dtqn(run_dir / "checkpoint.pt")
+    assert model.cfg == cfg.model
+
+    with pytest.raises(Exception, match="--resume"):
+        run(cfg, threading.Event())
+    resumed = run(dataclasses.replace(cfg, resume=True, max_updates=45), threading.Event())
+    assert resumed.dqn.updates == 45
+    assert resumed.weights_version > first.weights_version
+    assert resumed.replay.sample_calls >= first.replay.sample_calls
+
+
+def test_corrupt_checkpoint_is_refused_with_a_clear_error(tmp_path):
+    path = tmp_path / "checkpoint.pt"
+    path.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        load_dtqn(path)
+
+
+def test_evaluator_runs_greedy_rounds_only_for_new_weights(tmp_path):
+    cfg = small_config(tmp_path)
+    link = LocalLink()
+    learner = Learner(cfg, link, tmp_path)
+    learner.publish_weights()
+    evaluator = Evaluator(cfg.actor, link, "eval-0")
+    sent = evaluator.run_round()
+    assert [s["map_seed"] for s in sent] == [100, 101]
+    assert all(s["epsilon"] == 0.0 and s["policy_version"] == 1 for s in sent)
+    assert evaluator.run_round() == []  # same weights: no second round
+    learner.ingest()
+    assert learner.last_eval["eval/policy_version"] == 1.0
+    assert learner.episodes == 0  # evaluation episodes do not count as training episodes
+
+
+def test_epsilon_schedules():
+    cfg = ActorConfig(epsilon_decay=100)
+    assert epsilon_at(cfg, 0, 0) == 1.0
+    assert epsilon_at(cfg, 0, 50) == pytest.approx(0.54)
+    assert epsilon_at(cfg, 0, 10_000) == pytest.approx(0.08)
+    apex = dataclasses.replace(cfg, apex_spread=True, num=4)
+    eps = [epsilon_at(apex, i, 0) for i in range(4)]
+    assert eps[0] == pytest.approx(0.4) and eps[-1] == pytest.approx(0.4**8)
+    assert np.all(np.diff(eps) < 0)
