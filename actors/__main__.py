@@ -2,6 +2,7 @@
 
 A learned policy (haven) without --checkpoint trains: N actors connect to the learner over Zenoh.
 Anything else runs --episodes locally on evaluation maps and prints the SPEC section 5 metrics.
+`python -m actors eval --help`: the evaluation protocol (every method on the same seeds, with CIs).
 """
 
 from __future__ import annotations
@@ -60,6 +61,10 @@ def summary_line(policy: str, results: list[dict[str, float]]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["eval"]:
+        from actors.evaluate import main as eval_main
+
+        return eval_main(argv[1:])
     try:
         cfg = parse_cli(ActorConfig, argv, __doc__)
         is_subgoal_policy(cfg.policy)

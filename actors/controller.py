@@ -57,6 +57,11 @@ class PotentialFieldController:
         self._escape_left = 0
         self._escape_side = 1.0
 
+    @property
+    def escaping(self) -> bool:
+        """Whether the escape term is on (a local minimum was detected and its push is still running)."""
+        return self._escape_left > 0
+
     # -- the terms on plain floats ---------------------------------------------------------------------
     def _attraction(self, px: float, py: float, tx: float, ty: float) -> Vec:
         dx, dy = tx - px, ty - py
@@ -93,10 +98,12 @@ class PotentialFieldController:
 
     def _enemy_repulsion(self, px: float, py: float, enemies: EnemyState, seeing: np.ndarray) -> Vec:
         fx = fy = 0.0
+        if len(seeing) == 0:
+            return 0.0, 0.0
+        cos_h, sin_h, _ = enemies.trig
         for i in np.asarray(seeing, dtype=int).tolist():
             ex, ey = enemies.pos[i].tolist()
-            h = float(enemies.heading[i])
-            dx, dy = _out_of_cone(px, py, ex, ey, math.cos(h), math.sin(h))
+            dx, dy = _out_of_cone(px, py, ex, ey, cos_h[i], sin_h[i])
             fx += dx
             fy += dy
         return self.cfg.enemy_gain * fx, self.cfg.enemy_gain * fy
@@ -108,9 +115,7 @@ class PotentialFieldController:
             return 0.0, 0.0
         fov, ring = float(enemies.fov_range), float(enemies.ring_range)
         pos, vel = enemies.pos.tolist(), np.asarray(enemy_vel, dtype=float).tolist()
-        heading = np.asarray(enemies.heading, dtype=float)
-        cos_h, sin_h = np.cos(heading).tolist(), np.sin(heading).tolist()
-        cos_half = np.cos(np.clip(enemies.aperture, 0.0, 2 * np.pi) / 2).tolist()
+        cos_h, sin_h, cos_half = enemies.trig
         fx = fy = 0.0
         for k in range(1, n + 1):
             tau = cfg.horizon * k / n
@@ -190,10 +195,10 @@ class PotentialFieldController:
         f_enemy = self._enemy_repulsion(px, py, enemies, seeing)
         f_ant = self._anticipation(px, py, enemies, enemy_vel, obstacles)
         f_esc = self._escape(px, py, f_des, f_obs, tx, ty)
+        w_des, w_obs, w_enemy, w_ant, w_esc = cfg.w_des, cfg.w_obs, cfg.w_enemy, cfg.w_ant, cfg.w_esc
         return np.array(
-            [
-                cfg.w_des * f_des[i] + cfg.w_obs * f_obs[i] + cfg.w_enemy * f_enemy[i] + cfg.w_ant * f_ant[i]
-                + cfg.w_esc * f_esc[i]
-                for i in (0, 1)
-            ]
-        )  # fmt: skip
+            (
+                w_des * f_des[0] + w_obs * f_obs[0] + w_enemy * f_enemy[0] + w_ant * f_ant[0] + w_esc * f_esc[0],
+                w_des * f_des[1] + w_obs * f_obs[1] + w_enemy * f_enemy[1] + w_ant * f_ant[1] + w_esc * f_esc[1],
+            )
+        )

@@ -91,51 +91,62 @@ class HavenNavEnv(gym.Env):
         if self.world is None or self.world.done:
             raise RuntimeError("call reset() before step()")
         cc, rc, world = self.config.candidates, self.config.reward, self.world
-        action = int(action)
+        try:
+            action = int(action)
+        except (TypeError, ValueError):
+            action = -1
         invalid = not (0 <= action < cc.max_candidates and self.cands.mask[action])
         if invalid:  # e.g. a random sample from action_space: fall back to the goal, which is always valid
             action = 0
         self.history.commit(self.features[action])
         target = self.cands.points[action].copy()
-        approach = self.cands.approach[action].copy()
+        tx, ty = target.tolist()
+        ax, ay = self.cands.approach[action].tolist()
+        gx, gy = world.goal.tolist()
         is_goal = action == 0
         self.subgoals.append(target)
         self.prev_action = action
         self.decisions += 1
 
-        terms = dict.fromkeys(REWARD_TERMS, 0.0)
+        # Reward terms as plain floats (this loop runs every low-level step); r sums them in REWARD_TERMS order.
+        progress = goal_progress = exposed = collision = time = subgoal = goal = timeout = 0.0
         ret, disc, tau = 0.0, 1.0, 0
-        d_sub = math.dist(world.position, target)
-        d_goal = math.dist(world.position, world.goal)
+        x, y = world.xy
+        d_sub, d_goal = math.hypot(x - tx, y - ty), math.hypot(x - gx, y - gy)
         exposed_steps = 0
         result = None
         while tau < cc.decision_steps:
             result = world.step(self.track(target))
             tau += 1
-            pos = world.position
-            r_terms = dict.fromkeys(REWARD_TERMS, 0.0)
-            new_sub, new_goal = math.dist(pos, target), math.dist(pos, world.goal)
-            r_terms["progress"] = rc.w_progress * (d_sub - new_sub)
-            r_terms["goal_progress"] = rc.w_goal_progress * (d_goal - new_goal)
-            r_terms["exposed"] = -rc.w_exposed * result.seen
-            r_terms["collision"] = -rc.w_collision * result.collision
-            r_terms["time"] = -rc.w_time
+            x, y = world.xy
+            new_sub, new_goal = math.hypot(x - tx, y - ty), math.hypot(x - gx, y - gy)
+            r_progress = rc.w_progress * (d_sub - new_sub)
+            r_goal_progress = rc.w_goal_progress * (d_goal - new_goal)
+            r_exposed = -rc.w_exposed * result.seen
+            r_collision = -rc.w_collision * result.collision
+            r_time = -rc.w_time
             d_sub, d_goal = new_sub, new_goal
             exposed_steps += result.seen
-            reached_sub = not is_goal and (d_sub <= cc.subgoal_reached or math.dist(pos, approach) <= cc.approach_reached)
-            if result.reached_goal:
-                r_terms["goal"] = rc.b_goal
-            elif reached_sub:
-                r_terms["subgoal"] = rc.b_subgoal
-            if result.truncated:
-                r_terms["timeout"] = rc.p_fail
-            r = sum(r_terms.values())
-            for key, value in r_terms.items():
-                terms[key] += value
+            reached_sub = not is_goal and (
+                d_sub <= cc.subgoal_reached or math.hypot(x - ax, y - ay) <= cc.approach_reached
+            )
+            r_subgoal = rc.b_subgoal if reached_sub and not result.reached_goal else 0.0
+            r_goal = rc.b_goal if result.reached_goal else 0.0
+            r_timeout = rc.p_fail if result.truncated else 0.0
+            r = r_progress + r_goal_progress + r_exposed + r_collision + r_time + r_subgoal + r_goal + r_timeout
+            progress += r_progress
+            goal_progress += r_goal_progress
+            exposed += r_exposed
+            collision += r_collision
+            time += r_time
+            subgoal += r_subgoal
+            goal += r_goal
+            timeout += r_timeout
             ret += disc * r
             disc *= rc.gamma
             if world.done or reached_sub:
                 break
+        terms = dict(zip(REWARD_TERMS, (progress, goal_progress, exposed, collision, time, subgoal, goal, timeout)))
         self.episode_return += sum(terms.values())
         terminated = result.terminated
         truncated = result.truncated

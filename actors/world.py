@@ -200,6 +200,11 @@ class World:
         return np.array(self._xy)
 
     @property
+    def xy(self) -> tuple[float, float]:
+        """The agent's centre as plain floats (cheaper than `position` in per-step loops)."""
+        return self._xy
+
+    @property
     def enemies(self) -> EnemyState:
         """The enemies now (one snapshot per step, shared by every caller: treat it as read-only)."""
         if self._enemy_state is None:
@@ -213,8 +218,8 @@ class World:
     def enemy_velocity(self) -> np.ndarray:
         """(M, 2) enemy velocities now (shared per step like `enemies`)."""
         if self._enemy_vel is None:
-            h = self.enemy_heading
-            self._enemy_vel = self.cfg.enemy_speed * np.stack([np.cos(h), np.sin(h)], axis=1)
+            cos_h, sin_h, _ = self.enemies.trig
+            self._enemy_vel = self.cfg.enemy_speed * np.array([cos_h, sin_h]).T.reshape(-1, 2)
         return self._enemy_vel
 
     def clearance(self) -> float:

@@ -3,8 +3,9 @@
     python bench/learner.py [--batch 64] [--k 3] [--rounds 5] [--updates 20]
 
 All variants run in this process with torch.set_num_threads(1), interleaved round by round so machine noise
-hits them alike; each figure is the median over rounds. Batches use history_mode "chosen" (the k-1 history
-positions are shared by the C = 9 candidates), as training does.
+hits them alike; each figure is the median over rounds, counted per CPU second of this process (so other
+load on the machine distorts the ratios far less) and per wall second. Batches use history_mode "chosen"
+(the k-1 history positions are shared by the C = 9 candidates), as training does.
 
 1. Updates/s at batch 64, C = 9, k = 3 (goal >= 30/s):
    - dtqn:          learner.dqn.DoubleDQN on common.model.DTQN, as the learner runs it;
@@ -12,9 +13,9 @@ positions are shared by the C = 9 candidates), as training does.
                     (why the update keeps them apart);
    - dtqn-tile:     the same update on batches whose histories differ per candidate (history_mode "tile"),
                     where the shared-prefix packing cannot apply;
-   - plain:         the baseline: nn.TransformerEncoder (post-norm, causal + key-padding masks), C sequences
-                    of k tokens per observation, a straightforward Double-DQN step with default Adam.
-2. Act-time latency: one observation (9, k, 16) -> Q (9,) -> subgoal, for DTQN and the plain net.
+   - plain:         the baseline: nn.TransformerEncoder (post-norm, the same causal + padding mask), C
+                    sequences of k tokens per observation, a straightforward Double-DQN step, default Adam.
+2. Act-time latency (CPU time): one observation (9, k, 16) -> Q (9,) -> subgoal, DTQN and the plain net.
 Figures only, no assertions.
 """
 
@@ -79,13 +80,19 @@ class PlainDTQN(nn.Module):
         )
         self.encoder = nn.TransformerEncoder(layer, cfg.n_layers, enable_nested_tensor=False)
         self.head = nn.Linear(cfg.d_model, 1)
-        self.register_buffer("causal", nn.Transformer.generate_square_subsequent_mask(cfg.history))
+        self.n_heads = cfg.n_heads
+        self.register_buffer("causal", torch.ones(cfg.history, cfg.history, dtype=torch.bool).tril())
+        self.register_buffer("diagonal", torch.eye(cfg.history, dtype=torch.bool))
 
     def forward(self, obs: torch.Tensor, pad_mask: torch.Tensor) -> torch.Tensor:
         b, c, k, f = obs.shape
         x = self.embed(obs.reshape(b * c, k, f) / 10.0) + self.position
-        padding = torch.zeros(b * c, k).masked_fill(~pad_mask.bool().repeat_interleave(c, 0), float("-inf"))
-        h = self.encoder(x, mask=self.causal, src_key_padding_mask=padding)
+        # Causal AND (real key OR itself), per sequence and head: the plain causal mask plus a key-padding
+        # mask leaves a padded query with no key at all, whose NaN then leaks into every later position.
+        real = pad_mask.bool().repeat_interleave(c, 0)
+        allowed = self.causal & (real[:, None, :] | self.diagonal)
+        mask = torch.zeros(allowed.shape).masked_fill(~allowed, float("-inf")).repeat_interleave(self.n_heads, 0)
+        h = self.encoder(x, mask=mask)
         return self.head(h[:, -1]).view(b, c)
 
 
@@ -125,24 +132,24 @@ def folded_update(learner: DoubleDQN, batch: dict[str, np.ndarray], weights: tor
     learner.optimizer.step()
 
 
-def rate(step: Callable[[], object], n: int) -> float:
-    """Calls per second of `step` over n calls (after one warm-up call)."""
+def rate(step: Callable[[], object], n: int) -> tuple[float, float]:
+    """Calls of `step` per CPU second and per wall second over n calls (after one warm-up call)."""
     step()
-    start = time.perf_counter()
+    cpu, wall = time.process_time(), time.perf_counter()
     for _ in range(n):
         step()
-    return n / (time.perf_counter() - start)
+    return n / (time.process_time() - cpu), n / (time.perf_counter() - wall)
 
 
 def latency_us(step: Callable[[], object], n: int) -> float:
-    """Median wall time of one call of `step`, in microseconds."""
+    """Median CPU time of one call of `step`, in microseconds."""
     for _ in range(20):
         step()
     times = []
     for _ in range(n):
-        start = time.perf_counter()
+        start = time.process_time()
         step()
-        times.append(time.perf_counter() - start)
+        times.append(time.process_time() - start)
     return statistics.median(times) * 1e6
 
 
@@ -172,16 +179,23 @@ def main() -> None:
         "dtqn-tile": lambda: learner.update(tile, weights),
         "plain": lambda: plain_update(plain, plain_target, plain_optimizer, chosen),
     }
-    rates: dict[str, list[float]] = {name: [] for name in variants}
+    cpu_rates: dict[str, list[float]] = {name: [] for name in variants}
+    wall_rates: dict[str, list[float]] = {name: [] for name in variants}
     for _ in range(args.rounds):
         for name, step in variants.items():
-            rates[name].append(rate(step, args.updates))
-    median = {name: statistics.median(r) for name, r in rates.items()}
+            per_cpu, per_wall = rate(step, args.updates)
+            cpu_rates[name].append(per_cpu)
+            wall_rates[name].append(per_wall)
+    cpu = {name: statistics.median(r) for name, r in cpu_rates.items()}
+    wall = {name: statistics.median(r) for name, r in wall_rates.items()}
     n_params = sum(p.numel() for p in learner.online.parameters())
     print(f"updates/s, batch {args.batch}, C = {C}, k = {args.k}, 1 thread, DTQN {n_params:,} params")
-    for name, value in median.items():
-        spread = f"{min(rates[name]):.1f}-{max(rates[name]):.1f}"
-        print(f"  {name:10s} {value:7.1f}/s  (rounds {spread})  x{value / median['plain']:.2f} vs plain")
+    print("  (per CPU second of this process, which other load distorts far less; wall-clock in parentheses)")
+    for name in variants:
+        print(
+            f"  {name:10s} {cpu[name]:6.1f}/s  x{cpu[name] / cpu['plain']:.2f} vs plain"
+            f"   ({wall[name]:5.1f}/s wall, x{wall[name] / wall['plain']:.2f})"
+        )
 
     obs = chosen["obs"][:1]
     obs_mask, pad = chosen["obs_mask"][0], chosen["pad_mask"][:1]
@@ -194,7 +208,7 @@ def main() -> None:
 
     dtqn_us = latency_us(lambda: act(net), 500)
     plain_us = latency_us(lambda: act(plain_eval), 500)
-    print(f"act latency, one observation ({C}, {args.k}, 16) -> subgoal, median of 500")
+    print(f"act latency, one observation ({C}, {args.k}, 16) -> subgoal, median CPU time of 500")
     print(f"  dtqn       {dtqn_us:7.0f} us  x{plain_us / dtqn_us:.2f} faster than plain")
     print(f"  plain      {plain_us:7.0f} us")
 

@@ -6,6 +6,7 @@ Pure functions of what the robot knows (its pose, the goal, obstacle polygons, e
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -92,11 +93,11 @@ def make_candidates(
         d = d_cent[order]
         valid = (d >= cfg.min_distance) & (d <= d_goal)
         valid &= ~points_in(visible_region, approach[1 : n + 1])
-        for i in range(n):
-            if valid[i]:
-                kept = points[: i + 1][mask[: i + 1]]
-                valid[i] = bool(np.all(np.hypot(*(kept - points[i + 1]).T) >= cfg.duplicate_distance))
-                mask[i + 1] = valid[i]
+        kept = [tuple(points[0].tolist())]
+        for i, (x, y) in enumerate(points[1 : n + 1].tolist(), start=1):
+            if valid[i - 1] and all(math.hypot(x - kx, y - ky) >= cfg.duplicate_distance for kx, ky in kept):
+                mask[i] = True
+                kept.append((x, y))
     return Candidates(points, approach, mask, owner)
 
 

@@ -47,6 +47,20 @@ class EnemyState:
     def count(self) -> int:
         return len(self.pos)
 
+    @functools.cached_property
+    def trig(self) -> tuple[list[float], list[float], list[float]]:
+        """(cos heading, sin heading, cos(aperture / 2)) per enemy as plain floats, computed once per state
+        (the arrays are not to be changed in place once it has been read)."""
+        heading = np.asarray(self.heading, dtype=float).reshape(-1).tolist()
+        aperture = np.asarray(self.aperture, dtype=float).reshape(-1).tolist()
+        if len(aperture) == 1:  # one aperture for all
+            aperture = aperture * len(heading)
+        return (
+            [math.cos(h) for h in heading],
+            [math.sin(h) for h in heading],
+            [math.cos(min(max(a, 0.0), 2 * math.pi) / 2) for a in aperture],
+        )
+
     def moved(self, displacement: np.ndarray) -> "EnemyState":
         """The same enemies shifted by (M, 2) displacements (used for predicted FoVs)."""
         return EnemyState(self.pos + displacement, self.heading, self.aperture, self.fov_range, self.ring_range)
@@ -90,11 +104,6 @@ def segments_blocked(p: np.ndarray, q: np.ndarray, edges: np.ndarray) -> np.ndar
     return hit.any(axis=-1)
 
 
-def _half_aperture_cos(aperture: np.ndarray | float) -> np.ndarray | float:
-    """cos(aperture / 2), the sector test's threshold on cos(off-axis angle); apertures clamp to [0, 2 pi]."""
-    return np.cos(np.clip(aperture, 0.0, 2 * np.pi) / 2)
-
-
 def in_field_of_view(points: np.ndarray, enemies: EnemyState) -> np.ndarray:
     """(P, M) bool: point p within enemy m's sector or ring, ignoring occlusion.
 
@@ -105,8 +114,9 @@ def in_field_of_view(points: np.ndarray, enemies: EnemyState) -> np.ndarray:
     dx = points[:, None, 0] - enemies.pos[None, :, 0]
     dy = points[:, None, 1] - enemies.pos[None, :, 1]
     dist = np.sqrt(dx * dx + dy * dy)
-    along = dx * np.cos(enemies.heading) + dy * np.sin(enemies.heading)
-    in_sector = (dist <= enemies.fov_range) & (along >= dist * _half_aperture_cos(enemies.aperture))
+    cos_h, sin_h, cos_half = (np.array(v) for v in enemies.trig)
+    along = dx * cos_h + dy * sin_h
+    in_sector = (dist <= enemies.fov_range) & (along >= dist * cos_half)
     return in_sector | (dist <= enemies.ring_range)
 
 
@@ -152,9 +162,7 @@ def _seen_by_scalar(points: np.ndarray, enemies: EnemyState, obstacles: "Obstacl
     out = np.zeros((len(points), enemies.count), dtype=bool)
     fov, ring = float(enemies.fov_range), float(enemies.ring_range)
     pts = points.tolist()
-    cos_h = np.cos(enemies.heading).tolist()
-    sin_h = np.sin(enemies.heading).tolist()
-    cos_half = np.asarray(_half_aperture_cos(enemies.aperture), dtype=float).tolist()
+    cos_h, sin_h, cos_half = enemies.trig
     for m, (ex, ey) in enumerate(enemies.pos.tolist()):
         hx, hy, c = cos_h[m], sin_h[m], cos_half[m]
         for p, (px, py) in enumerate(pts):
@@ -171,29 +179,33 @@ def _ray_distances(origins: np.ndarray, dirs: np.ndarray, caps: np.ndarray, edge
     """(M, R) distance from origin m along unit direction dirs[m, r] to the first edge, capped at caps[m, r].
 
     Each origin only tests the edges whose bounding box meets the bounding box of its capped rays: with ~30
-    edges in a map and a 5 m sector that is a handful, and the (R, E) arithmetic is where the time goes.
+    edges in a map and a 5 m sector that is a handful. All origins go through one (M, R, K) computation, K
+    the largest such count, shorter lists padded with zero-length edges (which never hit).
     """
-    dist = caps.copy()
     if len(edges) == 0:
-        return dist
+        return caps.copy()
     ends = origins[:, None] + caps[..., None] * dirs  # (M, R, 2) capped ray ends
     ray_lo = np.minimum(ends.min(axis=1), origins)[:, None]  # (M, 1, 2)
     ray_hi = np.maximum(ends.max(axis=1), origins)[:, None]
     lo, hi = edges.min(axis=1), edges.max(axis=1)  # (E, 2) edge bounding boxes
     near = ((lo[None] <= ray_hi) & (hi[None] >= ray_lo)).all(axis=2)  # (M, E)
-    for m in np.flatnonzero(near.any(axis=1)):
-        sel = edges[near[m]]
-        a = sel[:, 0] - origins[m]  # edge starts relative to the origin, (E', 2)
-        e = sel[:, 1] - sel[:, 0]
-        dx, dy = dirs[m, :, 0:1], dirs[m, :, 1:2]  # (R, 1)
-        denom = dx * e[:, 1] - dy * e[:, 0]  # d x e, (R, E')
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (a[:, 0] * e[:, 1] - a[:, 1] * e[:, 0]) / denom  # along the ray: (a x e) / (d x e)
-            s = (a[:, 0] * dy - a[:, 1] * dx) / denom  # along the edge: (a x d) / (d x e)
-        # NaN/inf from parallel rays fail these comparisons, so they never hit.
-        t = np.where((t > 0) & (s >= 0) & (s <= 1), t, np.inf)
-        np.minimum(dist[m], t.min(axis=1), out=dist[m])
-    return dist
+    count = near.sum(axis=1)
+    k = int(count.max())
+    if k == 0:
+        return caps.copy()
+    pick = np.argsort(~near, axis=1, kind="stable")[:, :k]  # (M, K) the near edges first
+    sel = edges[pick]  # (M, K, 2, 2)
+    a = sel[:, None, :, 0] - origins[:, None, None]  # edge starts relative to the origin, (M, 1, K, 2)
+    e = np.where((np.arange(k) < count[:, None])[:, None, :, None], sel[:, None, :, 1] - sel[:, None, :, 0], 0.0)
+    ax, ay, ex, ey = a[..., 0], a[..., 1], e[..., 0], e[..., 1]  # (M, 1, K)
+    dx, dy = dirs[..., 0:1], dirs[..., 1:2]  # (M, R, 1)
+    denom = dx * ey - dy * ex  # d x e, (M, R, K)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (ax * ey - ay * ex) / denom  # along the ray: (a x e) / (d x e)
+        s = (ax * dy - ay * dx) / denom  # along the edge: (a x d) / (d x e)
+    # NaN/inf from parallel rays (and padding) fail these comparisons, so they never hit.
+    t = np.where((t > 0) & (s >= 0) & (s <= 1), t, np.inf)
+    return np.minimum(caps, t.min(axis=2))
 
 
 def cast_rays(origin: np.ndarray, angles: np.ndarray, max_range: float, edges: np.ndarray) -> np.ndarray:
@@ -231,13 +243,20 @@ def visibility_polygons(enemies: EnemyState, edges: np.ndarray, n_rays: int = 12
     if m == 0:
         return []
     scale, offset, in_sector = _ray_layout(n_rays)
-    half = np.clip(np.asarray(enemies.aperture, dtype=float), 0.0, 2 * np.pi)[:, None] / 2
+    half = np.minimum(np.maximum(np.asarray(enemies.aperture, dtype=float), 0.0), 2 * np.pi)[:, None] / 2
     angles = np.asarray(enemies.heading, dtype=float)[:, None] + half * scale + offset
-    dirs = np.stack([np.cos(angles), np.sin(angles)], axis=-1)  # (M, R, 2)
-    # The arcs share their end rays; computed twice they would differ by rounding and could fold the
-    # boundary back on itself where both hit the same edge.
+    dirs = np.empty((*angles.shape, 2))  # (M, R, 2)
+    np.cos(angles, out=dirs[..., 0])
+    np.sin(angles, out=dirs[..., 1])
+    # The arcs meet at the aperture edges: the ring's first ray is the sector's last, and its last ray closes
+    # on the sector's first. Computed separately (h - a/2 + 2 pi against h - a/2) they differ by rounding,
+    # which can fold the boundary back on itself where both rays hit the same wall.
     dirs[:, n_rays] = dirs[:, n_rays - 1]
     dirs[:, -1] = dirs[:, 0]
+    # A full circle's sector closes on itself and leaves the ring no arc: collapse both onto one ray.
+    full = half[:, 0] >= np.pi
+    if full.any():
+        dirs[full, n_rays - 1 :] = dirs[full, :1]
     # A zero aperture has no sector and a full one no separate ring: no radial step in either case.
     sector_cap = np.where(half > 0, max(enemies.fov_range, enemies.ring_range), enemies.ring_range)
     ring_cap = np.where(half < np.pi, enemies.ring_range, sector_cap)

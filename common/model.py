@@ -58,6 +58,10 @@ DEFAULT_FEATURE_OFFSETS: tuple[float, ...] = tuple(_NORMALIZATION[n][0] for n in
 DEFAULT_FEATURE_SCALES: tuple[float, ...] = tuple(_NORMALIZATION[n][1] for n in FEATURE_NAMES)
 """Fixed per-feature divisors applied after the offset."""
 
+_PACK_MIN_SEQUENCES = 32
+"""Below this many candidate sequences (e.g. one observation at act time) the dozen extra small ops of the
+shared-prefix packing cost more than the tokens they save, so the sequences run as they are."""
+
 MODEL_ARCH = "dtqn-prenorm-v1"
 """Architecture tag carried by ``model_to_dict``; bumped whenever the parameter layout changes."""
 
@@ -76,29 +80,37 @@ class _Block(nn.Module):
         self.ff_in = nn.Linear(d_model, dim_feedforward)
         self.ff_out = nn.Linear(dim_feedforward, d_model)
 
-    def forward(self, x: torch.Tensor, attn_mask: torch.Tensor, n_queries: int) -> torch.Tensor:
-        """x (N, L, d) tokens, attn_mask (N, 1, L, L) bool (True = may attend); returns the last n_queries."""
+    def forward(self, x: torch.Tensor, attn_bias: torch.Tensor, n_queries: int) -> torch.Tensor:
+        """x (N, L, d) tokens, attn_bias (N, 1, L, L) additive (0 = may attend, -inf = may not).
+
+        Returns the last n_queries tokens: keys and values still come from all L.
+        """
         n, length, d = x.shape
         qkv = self.qkv(self.norm_attn(x)).view(n, length, 3, self.n_heads, d // self.n_heads)
         q, key, value = qkv.permute(2, 0, 3, 1, 4).unbind(0)  # each (N, H, L, d_head)
         if n_queries < length:
-            q, attn_mask, x = q[:, :, -n_queries:], attn_mask[:, :, -n_queries:], x[:, -n_queries:]
+            q, attn_bias, x = q[:, :, -n_queries:], attn_bias[:, :, -n_queries:], x[:, -n_queries:]
         p = self.dropout if self.training else 0.0
-        a = F.scaled_dot_product_attention(q, key, value, attn_mask=attn_mask, dropout_p=p)
-        x = x + F.dropout(self.out(a.transpose(1, 2).reshape(n, n_queries, d)), p, self.training)
-        h = F.dropout(F.relu(self.ff_in(self.norm_ff(x))), p, self.training)
-        return x + F.dropout(self.ff_out(h), p, self.training)
+        a = F.scaled_dot_product_attention(q, key, value, attn_mask=attn_bias, dropout_p=p)
+        x = x + self._drop(self.out(a.transpose(1, 2).reshape(n, n_queries, d)))
+        h = self._drop(F.relu(self.ff_in(self.norm_ff(x))))
+        return x + self._drop(self.ff_out(h))
+
+    def _drop(self, x: torch.Tensor) -> torch.Tensor:
+        # Skipped outright when inactive: at act time (batch 1) every dispatched op is overhead.
+        return F.dropout(x, self.dropout, True) if self.training and self.dropout > 0 else x
 
 
 class DTQN(nn.Module):
     """Deep Transformer Q-Network: per-candidate history (k, 16) -> one Q value, read at the last position.
 
     With history_mode "chosen" the first k-1 positions (the chosen subgoals) are the same for every candidate
-    of an observation, and under causal attention so are their hidden states. When that holds for a whole
-    batch (checked exactly, per call) the net packs each observation as one sequence of k-1 + C tokens
-    (the shared prefix, then the C candidates, each attending to the real prefix and itself) instead of C
-    sequences of k tokens: the same function with 2.5x fewer tokens at k = 3, C = 9. Otherwise (e.g.
-    history_mode "tile") it runs the C sequences as they are.
+    of an observation, and under causal attention so are their hidden states. When that holds for the whole
+    batch (checked exactly, per call, for batches of at least ``_PACK_MIN_SEQUENCES`` candidate sequences)
+    the net packs each observation as one sequence of k-1 + C tokens (the shared prefix, then the C
+    candidates, each attending to the real prefix and to itself) instead of C sequences of k tokens: the
+    same function with 2.5x fewer tokens at k = 3, C = 9. Otherwise (e.g. history_mode "tile") it runs the
+    C sequences as they are. With dropout > 0 the packed prefix shares one dropout draw across candidates.
     """
 
     def __init__(
@@ -144,24 +156,26 @@ class DTQN(nn.Module):
         real = pad_mask.to(torch.bool)
         # allowed[b, j, i]: position j may attend to position i (causal, real keys, and always itself).
         allowed = self.causal & (real[:, None, :] | self.diagonal)
-        shared = k > 1 and c > 1 and bool((obs[:, 1:, :-1] == obs[:, :1, :-1]).all())
+        shared = b * c >= _PACK_MIN_SEQUENCES and k > 1 and bool((obs[:, 1:, :-1] == obs[:, :1, :-1]).all())
         if shared:
             tokens = torch.cat([obs[:, 0, :-1], obs[:, :, -1]], dim=1)  # (B, k-1+C, F)
             position = torch.cat([self.position[:-1], self.position[-1:].expand(c, -1)])
-            mask = torch.zeros(b, k - 1 + c, k - 1 + c, dtype=torch.bool)
+            mask = torch.zeros(b, k - 1 + c, k - 1 + c, dtype=torch.bool, device=obs.device)
             mask[:, : k - 1, : k - 1] = allowed[:, :-1, :-1]
             mask[:, k - 1 :, : k - 1] = allowed[:, -1:, :-1]
-            mask[:, k - 1 :, k - 1 :] = torch.eye(c, dtype=torch.bool)
+            mask[:, k - 1 :, k - 1 :] = torch.eye(c, dtype=torch.bool, device=obs.device)
             n_out = c
         else:
             tokens, position, n_out = obs.reshape(b * c, k, f), self.position, 1
             mask = allowed[:, None].expand(b, c, k, k).reshape(b * c, k, k)
         x = self.embed((tokens - self.feature_offset) / self.feature_scale) + position
         length = x.shape[1]
-        mask = mask[:, None]  # one mask for every head
+        # Additive form, built once per call and shared by every block and head (a bool mask would be
+        # converted inside every attention call).
+        bias = torch.zeros(mask.shape, device=obs.device).masked_fill_(~mask, float("-inf"))[:, None]
         for i, block in enumerate(self.blocks):
             last = i == len(self.blocks) - 1
-            x = block(x, mask, n_queries=n_out if last and not all_positions else length)
+            x = block(x, bias, n_queries=n_out if last and not all_positions else length)
         y = self.head(self.norm(x))[..., 0]
         if not all_positions:
             return y.view(b, c)
@@ -252,9 +266,10 @@ _BATCH_SHAPES: dict[str, str] = {
 def batch_to_tensors(batch: Mapping[str, np.ndarray | torch.Tensor], cfg: ModelConfig) -> dict[str, torch.Tensor]:
     """Check a transition batch and view it as tensors (float32 input is not copied).
 
-    Masks and ``terminal`` become bool, ``action`` int64, the rest float32. Other keys (``truncated``,
-    ``priority``, replay indices) are ignored: a truncated transition is simply not terminal, so it
-    bootstraps. Raises ValueError naming the first field that is missing or has the wrong shape.
+    Masks and ``terminal`` become bool, ``action`` int64, the rest float32 (and must be finite). Other keys
+    (``truncated``, ``priority``, replay indices) are ignored: a truncated transition is simply not
+    terminal, so it bootstraps. Raises ValueError on an empty batch, non-finite values or an action out of
+    range, naming the first field that is missing or has the wrong shape.
     """
     missing = [key for key in _BATCH_SHAPES if key not in batch]
     if missing:
@@ -263,6 +278,8 @@ def batch_to_tensors(batch: Mapping[str, np.ndarray | torch.Tensor], cfg: ModelC
     if t["obs"].dim() != 4:
         raise ValueError(f"transition batch: obs must be (B, C, k, F), got {tuple(t['obs'].shape)}")
     sizes = dict(zip("BCkF", t["obs"].shape, strict=True))
+    if sizes["B"] == 0:
+        raise ValueError("transition batch is empty")
     for key, axes in _BATCH_SHAPES.items():
         expected = tuple(sizes[a] for a in axes)
         if tuple(t[key].shape) != expected:
@@ -273,7 +290,10 @@ def batch_to_tensors(batch: Mapping[str, np.ndarray | torch.Tensor], cfg: ModelC
             f"F={cfg.n_features}"
         )
     out = {key: t[key].to(torch.bool) for key in ("obs_mask", "pad_mask", "next_obs_mask", "next_pad_mask", "terminal")}
-    out.update({key: t[key].to(torch.float32) for key in ("obs", "next_obs", "reward", "discount")})
+    for key in ("obs", "next_obs", "reward", "discount"):
+        out[key] = t[key].to(torch.float32)
+        if not bool(torch.isfinite(out[key]).all()):
+            raise ValueError(f"transition batch: {key} holds NaN or inf")
     out["action"] = t["action"].to(torch.int64)
     if not bool(((out["action"] >= 0) & (out["action"] < sizes["C"])).all()):
         raise ValueError(f"transition batch: action outside [0, {sizes['C']})")

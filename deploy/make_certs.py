@@ -55,7 +55,7 @@ class CertPaths:
     """client name -> (certificate, private key)."""
 
 
-def _write_atomic(path: Path, data: bytes, mode: int) -> None:
+def write_file_atomic(path: Path, data: bytes, mode: int) -> None:
     """Write ``data`` to a temp file in the same directory, chmod it, then rename it over ``path``."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -70,11 +70,11 @@ def _write_atomic(path: Path, data: bytes, mode: int) -> None:
 
 def _write_key(path: Path, key: ec.EllipticCurvePrivateKey) -> None:
     pem = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
-    _write_atomic(path, pem, 0o600)
+    write_file_atomic(path, pem, 0o600)
 
 
 def _write_cert(path: Path, cert: x509.Certificate) -> None:
-    _write_atomic(path, cert.public_bytes(serialization.Encoding.PEM), 0o644)
+    write_file_atomic(path, cert.public_bytes(serialization.Encoding.PEM), 0o644)
 
 
 def _san(host: str) -> x509.GeneralName:
@@ -227,7 +227,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--new-ca", action="store_true", help="replace an existing CA in --out")
     args = parser.parse_args(argv)
     try:
-        paths = make_certs(args.out, args.client, args.router_host or DEFAULT_ROUTER_HOSTS, days=args.days, new_ca=args.new_ca)
+        hosts = args.router_host or DEFAULT_ROUTER_HOSTS
+        paths = make_certs(args.out, args.client, hosts, days=args.days, new_ca=args.new_ca)
     except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -35,11 +36,15 @@ class UpdateResult:
     mean_q: float
     """Mean Q(h, a) over the batch, before the step."""
     grad_norm: float
-    """Global gradient norm before clipping."""
+    """Global gradient norm before clipping (NaN or inf: the step was skipped)."""
 
 
 class DoubleDQN:
-    """Online DTQN, its target copy, Adam, and the update counter that schedules target refreshes."""
+    """Online DTQN, its target copy, Adam, and the update counter that schedules target refreshes.
+
+    ``cfg.grad_clip`` <= 0 disables clipping (the norm is still reported). A step whose gradient is not
+    finite is skipped (counted in ``skipped_steps``) so one bad batch cannot turn every weight into NaN.
+    """
 
     def __init__(self, online: DTQN, cfg: DQNConfig | None = None) -> None:
         self.cfg = cfg = cfg if cfg is not None else DQNConfig()
@@ -59,9 +64,16 @@ class DoubleDQN:
         self.optimizer = torch.optim.Adam(self.online.parameters(), lr=cfg.lr, fused=True)
         self.updates = 0
         """Optimizer steps taken so far (restored by ``load_state_dict``)."""
+        self.skipped_steps = 0
+        """Updates whose gradient was NaN or inf and that were therefore not applied."""
 
-    def update(self, batch: Mapping[str, np.ndarray | torch.Tensor], weights: np.ndarray | torch.Tensor) -> UpdateResult:
-        """One gradient step on a sampled batch (wire layout, SPEC section 4) with IS weights (B,)."""
+    def update(
+        self, batch: Mapping[str, np.ndarray | torch.Tensor], weights: np.ndarray | torch.Tensor
+    ) -> UpdateResult:
+        """One gradient step on a sampled batch (wire layout, SPEC section 4) with IS weights (B,).
+
+        Raises ValueError on a malformed batch or weights (nothing is changed then).
+        """
         t = batch_to_tensors(batch, self.online.cfg)
         b = t["action"].shape[0]
         w = torch.as_tensor(weights, dtype=torch.float32)
@@ -69,7 +81,7 @@ class DoubleDQN:
             raise ValueError(f"weights must be (B,) = ({b},), finite and non-negative; got shape {tuple(w.shape)}")
 
         # The online net's next-state pass runs without a graph: folding it into the current pass (one 2B
-        # forward) would make backward pay for B rows whose gradient is zero (bench/learner.py: ~20% slower).
+        # forward) makes backward pay for B rows whose gradient is zero (bench/learner.py "dtqn-2B": slower).
         q = self.online(t["obs"], t["pad_mask"]).gather(1, t["action"][:, None]).squeeze(1)
         with torch.no_grad():
             next_q_online = self.online(t["next_obs"], t["next_pad_mask"])
@@ -87,15 +99,19 @@ class DoubleDQN:
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         max_norm = self.cfg.grad_clip if self.cfg.grad_clip > 0 else float("inf")
-        grad_norm = torch.nn.utils.clip_grad_norm_(self.online.parameters(), max_norm, foreach=True)
-        self.optimizer.step()
-        self.updates += 1
-        self._refresh_target()
+        grad_norm = float(torch.nn.utils.clip_grad_norm_(self.online.parameters(), max_norm, foreach=True))
+        if not math.isfinite(grad_norm):
+            self.skipped_steps += 1
+            self.optimizer.zero_grad(set_to_none=True)
+        else:
+            self.optimizer.step()
+            self.updates += 1
+            self._refresh_target()
         return UpdateResult(
             td_errors=td.detach().abs().numpy().astype(np.float32, copy=False),
             loss=float(loss.detach()),
-            mean_q=float(q.detach().mean()) if b else 0.0,
-            grad_norm=float(grad_norm),
+            mean_q=float(q.detach().mean()),
+            grad_norm=grad_norm,
         )
 
     @torch.no_grad()

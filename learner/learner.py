@@ -216,11 +216,13 @@ class Learner:
     def report(self) -> dict[str, float]:
         """Publish stats on NS/stats/learner, log them to the metrics sink, and return them."""
         s = self.stats()
-        self.link.put_stats(encode_stats({k.replace("/", "."): v for k, v in s.items()}))
+        # Dots, not slashes, on the wire and in the log: Foxglove message paths cannot address '/'.
+        flat = {k.replace("/", "."): v for k, v in s.items()}
+        self.link.put_stats(encode_stats(flat))
         if self.metrics is not None:
             self.metrics.scalars(s, self.dqn.updates, s["charts/minutes"])
         if self.recorder is not None:
-            self.recorder.write_stats(s)
+            self.recorder.write_stats(flat)
         return s
 
     # -- persistence -----------------------------------------------------------------------------------------

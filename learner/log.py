@@ -372,9 +372,6 @@ class _LogFile:
                 topic, MessageEncoding.JSON, schema_id, dict(_CHANNEL_METADATA))
         return self._channels[topic]
 
-    def has_channel(self, topic: str) -> bool:
-        return topic in self._channels
-
     def add(self, channel_id: int, data: bytes, log_time: int, sequence: int) -> None:
         self._writer.add_message(channel_id, log_time, data, log_time, sequence)
         self.pending += len(data)

@@ -273,33 +273,36 @@ def test_dwa_cost_terms_rank_hand_made_options():
     assert hidden < seen and seen > 0.5
 
 
-def watched_world() -> World:
+def watched_line() -> tuple[World, np.ndarray, np.ndarray, EnemyState]:
     """An empty map, the agent cruising at v_max toward the goal, and one narrow-eyed enemy 3.5 m ahead on its
-    line, looking back down it."""
-    world = World(WorldConfig(n_obstacles=(0, 0), n_enemies=(1, 1)), 0, 0)
-    world.enemy_pos[:] = [[14.0, -4.0]]  # parked out of the way while the agent spins up
-    dyn = Dynamics.of(world.cfg)
+    line, looking back down it: (world for reset, position, velocity, enemy)."""
+    world = World(EMPTY, 0, 0)
+    dyn = Dynamics.of(EMPTY)
     diagonal = np.array([1.0, 1.0]) / math.sqrt(2)
     for _ in range(12):
         world.step(dyn.command(diagonal, world.velocity))
-    world.enemy_pos[:] = [world.position + 3.5 * diagonal]
-    world.enemy_heading[:] = [-3 * math.pi / 4]
-    world.enemy_aperture[:] = [math.radians(20.0)]
-    world.enemy_speed = 0.0
-    return world
+    watcher = enemy(*(world.position + 3.5 * diagonal), -3 * math.pi / 4, aperture_deg=20.0)
+    return world, world.position, world.velocity, watcher
 
 
-@pytest.mark.parametrize("make", [lambda w: DWAPolicy(w_exposure=w), lambda w: MPPIPolicy(w_exposure=w)])
-def test_the_exposure_term_bends_the_path_out_of_a_watched_line(make):
+@pytest.mark.parametrize("method", ["dwa", "mppi"])
+def test_the_exposure_term_bends_the_plan_out_of_a_watched_line(method):
     turn = {}
     for weight in (0.0, 5.0):
-        world = watched_world()
-        policy = make(weight)
-        policy.reset(world)
-        before = math.atan2(world.velocity[1], world.velocity[0])
-        for _ in range(2):
-            world.step(policy.command(world))
-        turn[weight] = abs(math.degrees(math.atan2(world.velocity[1], world.velocity[0]) - before))
+        world, pos, vel, watcher = watched_line()
+        if method == "dwa":
+            planner = DWAPolicy(w_exposure=weight)
+            planner.reset(world)
+            plan = lambda p, v: planner.plan(p, v, world.goal, watcher, np.zeros((1, 2)), world.obstacle_edges)  # noqa: E731
+        else:
+            planner = MPPITracker(w_exposure=weight)
+            planner.reset(world)
+            plan = lambda p, v: planner.plan(p, v, world.goal, watcher, np.zeros((1, 2)), world.obstacle_edges)  # noqa: E731
+        dyn = planner.dynamics
+        v = vel
+        for _ in range(3):  # three planning steps on the model, as the world would execute them
+            pos, v = pos + dyn.dt * v, dyn.reachable(plan(pos, v), v)
+        turn[weight] = abs(math.degrees(math.atan2(v[1], v[0]) - math.atan2(vel[1], vel[0])))
     assert turn[0.0] < 3.0  # straight on when exposure is free
     assert turn[5.0] > 8.0
 

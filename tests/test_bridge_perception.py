@@ -477,6 +477,16 @@ def test_persistence_matches_by_overlap_and_one_to_one():
     np.testing.assert_array_equal(kept[1], BOX + [1.25, 0.05])
 
 
+def test_persistence_matches_polygons_of_different_vertex_counts():
+    triangle = np.array([[5.0, 5.0], [6.0, 5.0], [5.5, 6.0]])
+    pentagon = 3.0 + np.column_stack([np.cos(np.arange(5) * 1.2566), np.sin(np.arange(5) * 1.2566)])
+    flt = PersistenceFilter(t_pers=2, window=3)
+    flt.update([BOX, triangle])
+    kept = flt.update([BOX + 0.02, triangle + 0.02, pentagon])
+    assert len(kept) == 2
+    np.testing.assert_array_equal(kept[1], triangle + 0.02)
+
+
 def test_persistence_rejects_bad_input():
     with pytest.raises(ValueError):
         PersistenceFilter(t_pers=4, window=3)

@@ -118,6 +118,18 @@ def test_priorities_from_an_actor_match_the_learner() -> None:
     np.testing.assert_allclose(from_actor, result.td_errors, rtol=1e-5, atol=1e-5)
 
 
+def test_priorities_without_a_target_use_the_online_net_for_both() -> None:
+    batch = make_batch(np.random.default_rng(13), 12)
+    torch.manual_seed(0)
+    learner = DoubleDQN(DTQN(ModelConfig()))  # target == online, as an actor's single copy
+    expected, _ = reference_td(learner, batch)
+    learner.online.train()
+    got = td_error_for_priorities(learner.online, batch)
+    assert got.dtype == np.float32 and got.shape == (12,)
+    np.testing.assert_allclose(got, np.abs(expected), rtol=1e-4, atol=1e-4)
+    assert learner.online.training  # the caller's mode is restored
+
+
 def test_non_terminal_next_state_without_candidates_bootstraps_zero() -> None:
     batch = make_batch(np.random.default_rng(3), 8)
     batch["next_obs_mask"][0] = 0
@@ -148,6 +160,20 @@ def test_zero_weights_give_no_gradient() -> None:
     result = learner.update(batch, np.zeros(8, dtype=np.float32))
     assert result.loss == 0.0 and result.grad_norm == 0.0
     assert all(torch.equal(a, b) for a, b in zip(before, learner.online.parameters(), strict=True))
+
+
+def test_a_non_finite_gradient_skips_the_step() -> None:
+    batch = make_batch(np.random.default_rng(11), 8)
+    batch["reward"][:] = 3e38  # finite, but its square overflows
+    learner = make_learner()
+    before = [p.detach().clone() for p in learner.online.parameters()]
+    result = learner.update(batch, np.ones(8, dtype=np.float32))
+    assert not np.isfinite(result.grad_norm)
+    assert learner.skipped_steps == 1 and learner.updates == 0
+    assert all(torch.equal(a, b) for a, b in zip(before, learner.online.parameters(), strict=True))
+    # The next sane batch trains as usual.
+    learner.update(make_batch(np.random.default_rng(12), 8), np.ones(8, dtype=np.float32))
+    assert learner.updates == 1 and all(torch.isfinite(p).all() for p in learner.online.parameters())
 
 
 def test_updates_reduce_the_loss_on_a_fixed_batch() -> None:
@@ -211,10 +237,14 @@ def test_bad_batches_and_weights_raise() -> None:
     learner = make_learner()
     batch = make_batch(np.random.default_rng(10), 4)
     ones = np.ones(4, dtype=np.float32)
+    with pytest.raises(ValueError, match="empty"):
+        learner.update({key: value[:0] for key, value in batch.items()}, ones[:0])
     with pytest.raises(ValueError, match="lacks"):
         learner.update({k: v for k, v in batch.items() if k != "next_obs_mask"}, ones)
     with pytest.raises(ValueError, match="action outside"):
         learner.update({**batch, "action": np.array([0, 1, 2, C])}, ones)
+    with pytest.raises(ValueError, match="next_obs holds NaN"):
+        learner.update({**batch, "next_obs": np.full_like(batch["next_obs"], np.nan)}, ones)
     with pytest.raises(ValueError, match="reward has shape"):
         learner.update({**batch, "reward": batch["reward"][:3]}, ones)
     short = {key: batch[key][:, :, 1:] for key in ("obs", "next_obs")}

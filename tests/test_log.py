@@ -465,7 +465,8 @@ WRITER = textwrap.dedent("""
                     terminal=m(4), truncated=m(4), priority=f(4), actor="a", incarnation="i", seq=seq,
                     policy_version=0)
 
-    recorder = McapRecorder(sys.argv[1], chunk_size=32 * 1024)
+    # queue_size=1 keeps the writes blocked on the queue, so a signal lands inside one and close() must defer.
+    recorder = McapRecorder(sys.argv[1], chunk_size=32 * 1024, queue_size=1)
     written = 0
     def on_sigterm(signum, frame):  # what the learner's handler does
         recorder.close()

@@ -22,7 +22,6 @@ from common.model import (
     model_from_dict,
     model_to_dict,
     select_subgoal,
-    td_error_for_priorities,
 )
 
 C = 9
@@ -287,46 +286,6 @@ def test_model_description_mismatches_are_clear() -> None:
     with pytest.raises(ValueError, match="must be a map"):
         model_from_dict([1, 2])  # type: ignore[arg-type]
     assert model_from_dict({**good, "dropout": 0}).dropout == 0.0
-
-
-def _transition_batch(rng: np.random.Generator, b: int, k: int = 3) -> dict[str, np.ndarray]:
-    obs, pad = make_obs(rng, b, k)
-    next_obs, next_pad = make_obs(rng, b, k)
-    obs_mask = rng.random((b, C)) < 0.6
-    obs_mask[:, -1] = True  # the goal
-    next_mask = rng.random((b, C)) < 0.6
-    next_mask[:, -1] = True
-    return {
-        "obs": obs.numpy(), "obs_mask": obs_mask.astype(np.uint8), "pad_mask": pad.numpy().astype(np.uint8),
-        "action": np.array([rng.choice(np.flatnonzero(m)) for m in obs_mask], dtype=np.int64),
-        "reward": rng.normal(size=b).astype(np.float32), "discount": np.full(b, 0.99**5, dtype=np.float32),
-        "next_obs": next_obs.numpy(), "next_obs_mask": next_mask.astype(np.uint8),
-        "next_pad_mask": next_pad.numpy().astype(np.uint8),
-        "terminal": (rng.random(b) < 0.3).astype(np.uint8), "truncated": np.zeros(b, dtype=np.uint8),
-    }  # fmt: skip
-
-
-def test_priorities_use_the_double_dqn_target(net: DTQN) -> None:
-    batch = _transition_batch(np.random.default_rng(9), 7)
-    torch.manual_seed(1)
-    other = DTQN(ModelConfig()).eval()
-    with torch.no_grad():
-        obs, pad = torch.from_numpy(batch["obs"]), torch.from_numpy(batch["pad_mask"]).bool()
-        next_obs, next_pad = torch.from_numpy(batch["next_obs"]), torch.from_numpy(batch["next_pad_mask"]).bool()
-        q = net(obs, pad).numpy()
-        next_online, next_other = net(next_obs, next_pad).numpy(), other(next_obs, next_pad).numpy()
-    for target, next_eval in ((None, next_online), (other, next_other)):
-        expected = []
-        for i in range(7):
-            valid = np.flatnonzero(batch["next_obs_mask"][i])
-            best = valid[np.argmax(next_online[i, valid])]
-            bootstrap = 0.0 if batch["terminal"][i] else next_eval[i, best]
-            y = batch["reward"][i] + batch["discount"][i] * bootstrap
-            expected.append(abs(y - q[i, batch["action"][i]]))
-        got = td_error_for_priorities(net, batch, target=target)
-        assert got.dtype == np.float32 and got.shape == (7,)
-        np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-5)
-    assert not net.training and not other.training
 
 
 @pytest.mark.parametrize("history_visible", [True, False])

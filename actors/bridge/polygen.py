@@ -326,6 +326,13 @@ def sample_prism_cloud(
     return np.column_stack([local_xy, world[:, 2]]).astype(np.float32)
 
 
+def _shapes(polygons: list[np.ndarray]) -> np.ndarray:
+    """A 1-D object array of shapely polygons (``shapely.polygons`` needs equal vertex counts)."""
+    out = np.empty(len(polygons), dtype=object)
+    out[:] = [shapely.Polygon(p) for p in polygons]
+    return out
+
+
 def _centroid(polygon: np.ndarray) -> np.ndarray:
     return np.asarray(shapely.Polygon(polygon).centroid.coords[0])
 
@@ -385,8 +392,8 @@ class PersistenceFilter:
             return []
         centroids = np.array([_centroid(d) for d in detections])
         distance = np.linalg.norm(np.array([t.centroid for t in tracks])[:, None] - centroids[None], axis=2)
-        old = shapely.polygons([t.polygon for t in tracks])[:, None]
-        new = shapely.polygons(detections)[None, :]
+        old = _shapes([t.polygon for t in tracks])[:, None]
+        new = _shapes(detections)[None, :]
         inter = shapely.area(shapely.intersection(old, new))
         iou = inter / np.maximum(shapely.area(old) + shapely.area(new) - inter, 1e-12)
         admissible = (distance <= self.match_distance) | (iou >= self.match_iou)

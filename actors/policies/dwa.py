@@ -27,6 +27,7 @@ import numpy as np
 
 from actors.policies._planning import Clearance, Dynamics, exposure, heading_of, wrap
 from actors.world import World
+from common.geometry import EnemyState
 
 
 def dynamic_window(
@@ -103,14 +104,14 @@ class DWAPolicy:
         self,
         n_speeds: int = 7,
         n_turns: int = 15,
-        horizon: float = 2.0,
-        heading_time: float = 0.75,
+        horizon: float = 1.5,
+        heading_time: float = 0.5,
         max_turn_rate: float = 2.0,
         w_heading: float = 1.0,
         w_clearance: float = 1.0,
-        w_speed: float = 0.5,
-        w_exposure: float = 2.0,
-        clearance_cap: float = 1.0,
+        w_speed: float = 1.0,
+        w_exposure: float = 1.0,
+        clearance_cap: float = 0.5,
         safety_margin: float = 0.05,
         command_limit: float = 2.0,
     ):
@@ -148,19 +149,28 @@ class DWAPolicy:
         # Rollouts never leave this disc; farther obstacles cannot matter to the clearance term.
         self.reach = self.dynamics.v_max * world.cfg.dt * (self.steps + 1) + self.radius + self.clearance_cap
 
-    def command(self, world: World) -> np.ndarray:
+    def plan(
+        self,
+        position: np.ndarray,
+        velocity: np.ndarray,
+        goal: np.ndarray,
+        enemies: EnemyState,
+        enemy_velocity: np.ndarray,
+        occluders: np.ndarray,
+    ) -> np.ndarray:
+        """The velocity target (2,) for the next step: the first velocity of the cheapest admissible arc, or
+        a stop when none is admissible. Needs `reset` for the map."""
         dyn = self.dynamics
-        pos, vel, goal = world.position, world.velocity, world.goal
-        heading = heading_of(vel, pos, goal)
-        speeds, turns = dynamic_window(vel, heading, dyn, self.n_speeds, self.n_turns, self.max_turn_rate)
-        positions, headings = arc_rollouts(pos, vel, heading, speeds, turns, dyn.dt, self.steps)
-        gap = self.clearance(positions, pos, self.reach) - self.radius
+        heading = heading_of(velocity, position, goal)
+        speeds, turns = dynamic_window(velocity, heading, dyn, self.n_speeds, self.n_turns, self.max_turn_rate)
+        positions, headings = arc_rollouts(position, velocity, heading, speeds, turns, dyn.dt, self.steps)
+        gap = self.clearance(positions, position, self.reach) - self.radius
         ok = admissible(gap, speeds, dyn)
         if not ok.any():
-            return dyn.command(np.zeros(2), vel)
+            return np.zeros(2)
         speeds, turns, positions, headings, gap = speeds[ok], turns[ok], positions[ok], headings[ok], gap[ok]
         h = self.heading_index
-        seen = exposure(positions, self.times, world.enemies, world.enemy_velocity, world.obstacle_edges)
+        seen = exposure(positions, self.times, enemies, enemy_velocity, occluders)
         terms = np.stack(
             [
                 heading_cost(positions[:, h], headings[:, h], goal),
@@ -171,4 +181,9 @@ class DWAPolicy:
         )
         best = int(np.argmin(self.weights @ terms))
         angle = heading + turns[best] * dyn.dt
-        return dyn.command(speeds[best] * np.array([math.cos(angle), math.sin(angle)]), vel)
+        return speeds[best] * np.array([math.cos(angle), math.sin(angle)])
+
+    def command(self, world: World) -> np.ndarray:
+        vel = world.velocity
+        target = self.plan(world.position, vel, world.goal, world.enemies, world.enemy_velocity, world.obstacle_edges)
+        return self.dynamics.command(target, vel)

@@ -6,7 +6,8 @@ baseline. Each call:
 1. shifts the previous mean one step (warm start; the first call starts from v_max straight at the target),
 2. samples K sequences of T velocity targets around the mean (Gaussian, projected onto |v| <= v_max),
 3. rolls each out with `Dynamics.rollout`: bounded inverse-smoothing commands through the world's integrator,
-4. costs each rollout: mean distance to the target plus a terminal distance, enemy exposure (rollout
+4. costs each rollout: mean distance to the target plus a terminal distance, the angle between the
+   rollout's velocity and the target direction, enemy exposure (rollout
    points seen by enemies moved on at their current velocity), obstacle proximity (a squared hinge on the
    gap below `safe_gap`, plus `collision_cost` for any contact), and smoothness (squared changes of the
    velocity target, the first against the current velocity),
@@ -26,6 +27,7 @@ import numpy as np
 
 from actors.policies._planning import Clearance, Dynamics, exposure
 from actors.world import World
+from common.geometry import EnemyState
 
 
 def clip_speed(v: np.ndarray, v_max: float) -> np.ndarray:
@@ -72,9 +74,10 @@ class MPPITracker:
         horizon_steps: int = 5,
         n_iterations: int = 2,
         noise_std: float = 0.5,
-        temperature: float = 0.1,
+        temperature: float = 0.01,
         w_goal: float = 1.0,
         w_terminal: float = 1.0,
+        w_heading: float = 0.5,
         w_exposure: float = 1.0,
         w_obstacle: float = 2.0,
         collision_cost: float = 10.0,
@@ -92,6 +95,9 @@ class MPPITracker:
             temperature: lambda of the exponentiated-cost weights (cost units).
             w_goal: weight of the mean distance (m) from the rollout to the target.
             w_terminal: weight of the final rollout point's distance to the target.
+            w_heading: weight of the mean angle (over pi) between each rollout velocity and the direction to
+                the target. Distance costs are flat to first order across the target direction, so without
+                this term the mean random-walks sideways (nav2's MPPI has the same kind of goal-angle critic).
             w_exposure: weight of the fraction of rollout points seen by (predicted) enemies.
             w_obstacle: weight of the mean squared hinge max(0, 1 - gap / safe_gap)^2.
             collision_cost: added once for a rollout whose disc touches an obstacle or wall.
@@ -107,7 +113,7 @@ class MPPITracker:
         self.n_iterations = n_iterations
         self.noise_std = noise_std
         self.temperature = temperature
-        self.w_goal, self.w_terminal, self.w_exposure = w_goal, w_terminal, w_exposure
+        self.w_goal, self.w_terminal, self.w_heading, self.w_exposure = w_goal, w_terminal, w_heading, w_exposure
         self.w_obstacle, self.collision_cost, self.safe_gap = w_obstacle, collision_cost, safe_gap
         self.w_smooth = w_smooth
         self.command_limit = command_limit
@@ -126,45 +132,73 @@ class MPPITracker:
         self.reach = self.dynamics.v_max * world.cfg.dt * (T + 1) + self.radius + self.safe_gap
         self.mean: np.ndarray | None = None
 
-    def rollout_cost(self, world: World, target: np.ndarray, samples: np.ndarray) -> np.ndarray:
-        """(K,) cost of velocity-target sequences (K, T, 2) from the world's current state."""
-        pos, vel = world.position, world.velocity
-        positions, _ = self.dynamics.rollout(pos, vel, samples)
-        dist = np.hypot(positions[..., 0] - target[0], positions[..., 1] - target[1])  # (K, T)
-        gap = self.clearance(positions, pos, self.reach) - self.radius
-        seen = exposure(positions, self.times, world.enemies, world.enemy_velocity, world.obstacle_edges)
-        change = np.diff(np.concatenate([np.broadcast_to(vel, (len(samples), 1, 2)), samples], axis=1), axis=1)
+    def rollout_cost(
+        self,
+        position: np.ndarray,
+        velocity: np.ndarray,
+        target: np.ndarray,
+        samples: np.ndarray,
+        enemies: EnemyState,
+        enemy_velocity: np.ndarray,
+        occluders: np.ndarray,
+    ) -> np.ndarray:
+        """(K,) cost of velocity-target sequences (K, T, 2) from (position, velocity). Needs `reset`."""
+        positions, velocities = self.dynamics.rollout(position, velocity, samples)
+        to_target = target - positions
+        dist = np.hypot(to_target[..., 0], to_target[..., 1])  # (K, T)
+        speed = np.hypot(velocities[..., 0], velocities[..., 1])
+        cos = (to_target * velocities).sum(axis=-1) / np.maximum(dist * speed, 1e-9)
+        off_course = np.where(speed > 1e-6, np.arccos(np.clip(cos, -1.0, 1.0)), 0.0) / np.pi
+        gap = self.clearance(positions, position, self.reach) - self.radius
+        seen = exposure(positions, self.times, enemies, enemy_velocity, occluders)
+        start = np.broadcast_to(np.asarray(velocity, dtype=float), (len(samples), 1, 2))
+        change = np.diff(np.concatenate([start, samples], axis=1), axis=1)
         return (
             self.w_goal * dist.mean(axis=1)
             + self.w_terminal * dist[:, -1]
+            + self.w_heading * off_course.mean(axis=1)
             + self.w_exposure * seen.mean(axis=1)
             + self.w_obstacle * (np.maximum(0.0, 1.0 - gap / self.safe_gap) ** 2).mean(axis=1)
             + self.collision_cost * (gap < 0).any(axis=1)
             + self.w_smooth * (change**2).sum(axis=(1, 2))
         )
 
-    def command(self, world: World, target: np.ndarray) -> np.ndarray:
-        """The command u toward `target` for this step."""
-        if world is not self._world:
-            self.reset(world)
+    def plan(
+        self,
+        position: np.ndarray,
+        velocity: np.ndarray,
+        target: np.ndarray,
+        enemies: EnemyState,
+        enemy_velocity: np.ndarray,
+        occluders: np.ndarray,
+    ) -> np.ndarray:
+        """Update the warm-started mean and return its first velocity target (2,). Needs `reset`."""
         target = np.asarray(target, dtype=float)
         v_max = self.dynamics.v_max
         if self.mean is None:
-            d = target - world.position
+            d = target - position
             n = math.hypot(*d)
             self.mean = np.tile(v_max * d / n if n > 1e-9 else np.zeros(2), (self.horizon_steps, 1))
         else:
             self.mean = np.concatenate([self.mean[1:], self.mean[-1:]])
 
         def cost(samples: np.ndarray) -> np.ndarray:
-            return self.rollout_cost(world, target, samples)
+            return self.rollout_cost(position, velocity, target, samples, enemies, enemy_velocity, occluders)
 
         for _ in range(self.n_iterations):
             self.mean, _ = mppi_update(
                 self.mean, cost, self.rng, self.n_samples, self.noise_std, self.temperature,
                 lambda s: clip_speed(s, v_max),
             )  # fmt: skip
-        return self.dynamics.command(self.mean[0], world.velocity)
+        return self.mean[0]
+
+    def command(self, world: World, target: np.ndarray) -> np.ndarray:
+        """The command u toward `target` for this step (resets itself on a new world)."""
+        if world is not self._world:
+            self.reset(world)
+        vel = world.velocity
+        v = self.plan(world.position, vel, target, world.enemies, world.enemy_velocity, world.obstacle_edges)
+        return self.dynamics.command(v, vel)
 
     __call__ = command
 

@@ -209,7 +209,7 @@ class VFHPlusPolicy:
         s_max: int = 16,
         weights: tuple[float, float, float] = (5.0, 2.0, 2.0),
         mu_exposure: float = 60.0,
-        lookahead: float = 1.0,
+        lookahead: float = 2.0,
         slowdown_density: float = 6.0,
         min_speed: float = 0.3,
         sample_spacing: float = 0.1,

@@ -1,0 +1,101 @@
+"""`python -m actors.bridge` (and `python -m actors --bridge ros2 ...`): the 3D-transfer bridge.
+
+Connects to a robot's (or a Unity scene's) zenoh-bridge-ros2dds at --endpoint and drives it: PointCloud2 +
+Odometry in, Twist out (see actors/bridge/loop.py and docs/3d-transfer.md). With --sim the simulated robot
+of actors/bridge/sim_robot.py runs in this process too, listening on --endpoint, so one command shows the
+whole loop. Ctrl-C stops the robot (zero twist) and exits.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import sys
+import threading
+
+from actors.bridge.loop import Bridge, BridgeConfig
+from actors.bridge.sim_robot import SimRobotConfig, open_robot_session, run_sim_robot
+from common.config import ZenohConfig
+
+log = logging.getLogger("actors.bridge")
+
+
+@dataclasses.dataclass
+class BridgeApp:
+    """`python -m actors --bridge ros2`: drive a ROS 2 robot or Unity scene with the HAVEN policy over Zenoh."""
+
+    bridge: BridgeConfig = dataclasses.field(default_factory=BridgeConfig)
+    """The bridge (key names, timing, perception, limits, selector)."""
+    zenoh: ZenohConfig = dataclasses.field(default_factory=lambda: ZenohConfig(endpoint="tcp/127.0.0.1:7447"))
+    """Zenoh session; the bridge connects to zenoh.endpoint (zenoh-bridge-ros2dds listens on 7447 by default)."""
+    sim: bool = False
+    """Also run the simulated robot in this process (it listens on zenoh.endpoint and uses the bridge's keys)."""
+    robot: SimRobotConfig = dataclasses.field(default_factory=SimRobotConfig)
+    """The simulated robot of --sim (its key names are taken from --bridge.*)."""
+    max_periods: int = 0
+    """Stop after this many control periods; 0 = until Ctrl-C (or, with --sim, the end of the episode)."""
+
+
+def sim_for_bridge(robot: SimRobotConfig, bridge: BridgeConfig) -> SimRobotConfig:
+    """``robot`` publishing and subscribing on exactly the bridge's keys."""
+    return dataclasses.replace(
+        robot,
+        namespace=bridge.namespace,
+        cloud_topic=bridge.cloud_topic,
+        odom_topic=bridge.odom_topic,
+        cmd_vel_topic=bridge.cmd_vel_topic,
+        goal_topic=bridge.goal_topic,
+        enemies_key=bridge.enemies_key,
+        status_key=bridge.status_key,
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Parse ``argv`` (without the program name), run the bridge, return the exit code."""
+    from common.config import ConfigError, parse_cli
+    from common.zenoh_session import ZenohSessionError, open_session
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    try:
+        app = parse_cli(BridgeApp, sys.argv[1:] if argv is None else argv, __doc__)
+        if app.sim and app.robot.lockstep and app.bridge.trigger != "cloud":
+            raise ValueError("--robot.lockstep needs --bridge.trigger cloud (the bridge must answer every cloud)")
+        robot_session = open_robot_session(app.zenoh) if app.sim else None
+        session = open_session(app.zenoh, "bridge")
+        bridge = Bridge(app.bridge, session)
+    except (ConfigError, ValueError, ZenohSessionError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    keys = ", ".join(f"{name} {key!r}" for name, key in bridge.keys.items() if key)
+    log.info("bridge: %s selector via %s; keys: %s", app.bridge.selector, app.zenoh.endpoint, keys)
+    stop = threading.Event()
+    sim_thread = None
+    if robot_session is not None:
+        robot_cfg = sim_for_bridge(app.robot, app.bridge)
+
+        def run_robot() -> None:
+            try:
+                run_sim_robot(robot_cfg, robot_session, stop)
+            finally:
+                stop.set()  # the episode is over: stop the bridge too
+
+        sim_thread = threading.Thread(target=run_robot, name="sim-robot", daemon=True)
+        sim_thread.start()
+    try:
+        stats = bridge.run(stop, app.max_periods)
+    except KeyboardInterrupt:
+        stats = bridge.stats
+    finally:
+        stop.set()
+        bridge.close()
+        if sim_thread is not None:
+            sim_thread.join(timeout=5.0)
+        session.close()
+        if robot_session is not None:
+            robot_session.close()
+    log.info("bridge: stopped; %s", dict(sorted(stats.items())))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,199 @@
+"""Speed of the 2D world on one core: low-level steps per second and the cost of a visibility polygon.
+
+    python bench/world.py [--episodes 8] [--repeats 3] [--obstacles 6] [--enemies 5] [--polygons 400]
+
+Loops (each on evaluation-style maps, fixed seeds, resets included; exposure is checked every step):
+- world floor: `World.step` under a straight-to-goal command (integrator, pymunk, enemies, exposure, metrics);
+- pf-fov: the PF + predicted-FoV baseline (the world plus HAVEN's controller every step);
+- env: `HavenNavEnv` always choosing the goal (the controller every step, and at every decision, i.e. every
+  H = 20 steps, visibility polygons, candidates, features and history).
+Each figure is the best of --repeats runs, as CPU time of this process (`time.process_time`, robust to other
+load on a shared machine) and as wall time. Ratios are against the world floor measured in the same process.
+
+Visibility polygon: median time of one `visibility_polygon` call over random enemy poses, the per-polygon
+time of the batched `visibility_polygons`, and, as the baseline in the same process, the straightforward
+construction (ray-cast sector polygon and ring polygon, repaired, then united) with the mean relative area
+difference between the two.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import shapely
+from shapely.geometry import Polygon
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from actors.env import HavenNavEnv  # noqa: E402
+from actors.policies.pf_fov import PotentialFieldPolicy  # noqa: E402
+from actors.world import World  # noqa: E402
+from common.config import EnvConfig  # noqa: E402
+from common.geometry import (  # noqa: E402
+    EnemyState,
+    cast_rays,
+    visibility_polygon,
+    visibility_polygons,
+    visibility_union,
+)
+
+STEPS_GOAL = 5_000
+POLYGON_GOAL_MS = 0.3
+
+
+def best_rate(loop: Callable[[], int], repeats: int) -> tuple[float, float]:
+    """(steps per CPU second, steps per wall second), each the best over `repeats` runs of `loop`."""
+    cpu, wall = 0.0, 0.0
+    for _ in range(repeats):
+        c0, w0 = time.process_time(), time.perf_counter()
+        steps = loop()
+        c1, w1 = time.process_time(), time.perf_counter()
+        cpu = max(cpu, steps / max(c1 - c0, 1e-9))
+        wall = max(wall, steps / max(w1 - w0, 1e-9))
+    return cpu, wall
+
+
+def world_floor(cfg: EnvConfig, episodes: int) -> int:
+    steps = 0
+    for map_seed in range(episodes):
+        world = World(cfg.world, map_seed, 0)
+        while not world.done:
+            d = world.goal - world.position
+            world.step(d / max(float(np.hypot(*d)), 1e-9) * cfg.world.v_max)
+        steps += world.t
+    return steps
+
+
+def pf_fov(cfg: EnvConfig, episodes: int) -> int:
+    steps = 0
+    policy = PotentialFieldPolicy(cfg.controller)
+    for map_seed in range(episodes):
+        world = World(cfg.world, map_seed, 0)
+        policy.reset(world)
+        while not world.done:
+            world.step(policy.command(world))
+        steps += world.t
+    return steps
+
+
+def env_goal(cfg: EnvConfig, episodes: int) -> tuple[int, int]:
+    env = HavenNavEnv(cfg)
+    steps = decisions = 0
+    for map_seed in range(episodes):
+        env.reset(options={"map_seed": map_seed, "episode_seed": 0})
+        done = False
+        while not done:
+            _, _, terminated, truncated, info = env.step(0)
+            steps += info["tau"]
+            decisions += 1
+            done = terminated or truncated
+    return steps, decisions
+
+
+def reference_polygon(pos, heading, aperture, fov_range, ring_range, edges, n_rays) -> Polygon:
+    """The straightforward construction: a ray-cast sector polygon (apex at the enemy) and a ray-cast ring
+    polygon, each repaired, then united."""
+    sector_angles = heading + np.linspace(-aperture / 2, aperture / 2, n_rays)
+    ring_angles = np.linspace(-np.pi, np.pi, max(n_rays // 4, 16), endpoint=False)
+    sector_d = cast_rays(pos, sector_angles, fov_range, edges)
+    ring_d = cast_rays(pos, ring_angles, ring_range, edges)
+    sector_pts = pos + sector_d[:, None] * np.stack([np.cos(sector_angles), np.sin(sector_angles)], axis=1)
+    ring_pts = pos + ring_d[:, None] * np.stack([np.cos(ring_angles), np.sin(ring_angles)], axis=1)
+    sector = Polygon(np.vstack([pos[None], sector_pts])).buffer(0)
+    return shapely.union(sector, Polygon(ring_pts).buffer(0))
+
+
+def poses(cfg: EnvConfig, count: int) -> list[tuple[World, EnemyState]]:
+    """`count` enemy snapshots: a few maps, enemies walked on between snapshots."""
+    out = []
+    per_map = 20
+    for map_seed in range((count + per_map - 1) // per_map):
+        world = World(cfg.world, map_seed, 1)
+        for _ in range(per_map):
+            for _ in range(8):
+                world.step(np.zeros(2))
+            out.append((world, world.enemies))
+    return out[:count]
+
+
+def bench_polygons(cfg: EnvConfig, count: int) -> None:
+    wc = cfg.world
+    snaps = poses(cfg, count)
+    single, batched, reference, unions, diffs = [], [], [], [], []
+    for world, e in snaps:
+        args = (e.pos[0], float(e.heading[0]), float(e.aperture[0]), wc.fov_range, wc.ring_range, world.ray_edges)
+        t0 = time.perf_counter()
+        fast = visibility_polygon(*args, wc.n_rays)
+        t1 = time.perf_counter()
+        ref = reference_polygon(*args, wc.n_rays)
+        t2 = time.perf_counter()
+        polys = visibility_polygons(e, world.ray_edges, wc.n_rays)
+        t3 = time.perf_counter()
+        visibility_union(polys)
+        t4 = time.perf_counter()
+        single.append(t1 - t0)
+        reference.append(t2 - t1)
+        batched.append((t3 - t2) / e.count)
+        unions.append(t4 - t3)
+        diffs.append(fast.symmetric_difference(ref).area / ref.area)
+    ms = 1e3
+    med_single = statistics.median(single) * ms
+    med_ref = statistics.median(reference) * ms
+    print(f"visibility polygon ({len(snaps)} poses, {wc.n_rays} sector rays):")
+    print(
+        f"  one call        median {med_single:.3f} ms  (goal <= {POLYGON_GOAL_MS} ms: "
+        f"{'met' if med_single <= POLYGON_GOAL_MS else 'NOT met'})"
+    )
+    print(f"  batched         median {statistics.median(batched) * ms:.3f} ms per polygon ({snaps[0][1].count} enemies)")
+    print(f"  reference       median {med_ref:.3f} ms  (sector + ring + union; {med_ref / med_single:.1f}x the one call)")
+    print(f"  area vs reference: mean relative difference {np.mean(diffs) * 100:.2f} %, max {np.max(diffs) * 100:.2f} %")
+    print(f"  union of {snaps[0][1].count} (only built on demand): median {statistics.median(unions) * ms:.3f} ms")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=8, help="episodes per loop (map seeds 0..N-1)")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per loop; the best counts")
+    parser.add_argument("--obstacles", type=int, default=6)
+    parser.add_argument("--enemies", type=int, default=5)
+    parser.add_argument("--polygons", type=int, default=400, help="enemy poses for the polygon timing")
+    args = parser.parse_args(argv)
+    base = EnvConfig()
+    cfg = dataclasses.replace(
+        base,
+        world=dataclasses.replace(
+            base.world, n_obstacles=(args.obstacles, args.obstacles), n_enemies=(args.enemies, args.enemies)
+        ),
+    )
+    print(f"{args.obstacles} obstacles, {args.enemies} enemies, {args.episodes} episodes per loop, best of {args.repeats}")
+    floor_cpu, floor_wall = best_rate(lambda: world_floor(cfg, args.episodes), args.repeats)
+    pf_cpu, pf_wall = best_rate(lambda: pf_fov(cfg, args.episodes), args.repeats)
+    counts: list[tuple[int, int]] = []
+
+    def env_loop() -> int:
+        counts.append(env_goal(cfg, args.episodes))
+        return counts[-1][0]
+
+    env_cpu, env_wall = best_rate(env_loop, args.repeats)
+    steps, decisions = counts[-1]
+    print("low-level steps/s (CPU time | wall time):")
+    print(f"  world floor     {floor_cpu:8.0f} | {floor_wall:8.0f}")
+    print(f"  pf-fov          {pf_cpu:8.0f} | {pf_wall:8.0f}   {pf_cpu / floor_cpu:.2f}x the floor")
+    print(
+        f"  env (goal)      {env_cpu:8.0f} | {env_wall:8.0f}   {env_cpu / floor_cpu:.2f}x the floor, "
+        f"{steps / decisions:.1f} steps per decision"
+    )
+    print(f"  goal >= {STEPS_GOAL} steps/s through the env: {'met' if env_cpu >= STEPS_GOAL else 'NOT met'}")
+    bench_polygons(cfg, args.polygons)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
