@@ -71,19 +71,20 @@ class PotentialFieldController:
         fade = min(1.0, n)
         return dx / n * 2.0 * self.v_max * fade, dy / n * 2.0 * self.v_max * fade
 
-    def _obstacle_repulsion(self, px: float, py: float, obstacles: Obstacles) -> Vec:
+    def _obstacle_repulsion(self, px: float, py: float, obstacles: Obstacles, cover: int = -1) -> Vec:
         cfg = self.cfg
-        d0 = cfg.obstacle_influence
         r = self.agent_radius
         x0, y0, x1, y1 = self.bounds
-        near = obstacles.near_list(px, py, d0 + r)
+        near = obstacles.near_list(px, py, cfg.obstacle_influence + r)
         # Walls as nearest points too.
         for wx, wy, wd in ((x0, py, px - x0), (x1, py, x1 - px), (px, y0, py - y0), (px, y1, y1 - py)):
-            if wd < d0 + r:
-                near.append((wx, wy, wd))
+            if wd < cfg.obstacle_influence + r:
+                near.append((wx, wy, wd, -1))
         fx = fy = 0.0
         cap = 8.0 * self.v_max
-        for qx, qy, dist in near:
+        for qx, qy, dist, index in near:
+            # The obstacle chosen as cover repels only at short range, so the agent can settle into it.
+            d0 = cfg.cover_influence if index == cover >= 0 else cfg.obstacle_influence
             gap = abs(dist) - r
             if gap >= d0:
                 continue
@@ -154,9 +155,9 @@ class PotentialFieldController:
         fading within 1 m so the agent settles instead of overshooting."""
         return np.array(self._attraction(float(pos[0]), float(pos[1]), float(target[0]), float(target[1])))
 
-    def obstacle_repulsion(self, pos: np.ndarray, obstacles: Obstacles) -> np.ndarray:
+    def obstacle_repulsion(self, pos: np.ndarray, obstacles: Obstacles, cover: int = -1) -> np.ndarray:
         """F_obs: (1/s - 1/d0)/s^2 from each obstacle surface and wall within d0 of the agent's surface."""
-        return np.array(self._obstacle_repulsion(float(pos[0]), float(pos[1]), obstacles))
+        return np.array(self._obstacle_repulsion(float(pos[0]), float(pos[1]), obstacles, cover))
 
     def enemy_repulsion(self, pos: np.ndarray, enemies: EnemyState, seeing: np.ndarray) -> np.ndarray:
         """F_enemy: out of the view of each enemy that sees the agent now (`seeing`: their indices)."""
@@ -185,13 +186,18 @@ class PotentialFieldController:
         enemies: EnemyState,
         enemy_vel: np.ndarray,
         seeing: np.ndarray,
+        cover: int = -1,
     ) -> np.ndarray:
-        """F_tot for one low-level step (the command handed to the world's integrator)."""
+        """F_tot for one low-level step (the command handed to the world's integrator).
+
+        `cover`: index of the obstacle whose approach point is the target (-1: none). Its repulsion reaches
+        only `cover_influence`, so the agent settles in its cover instead of circling it at arm's length.
+        """
         cfg = self.cfg
         px, py = float(pos[0]), float(pos[1])
         tx, ty = float(target[0]), float(target[1])
         f_des = self._attraction(px, py, tx, ty)
-        f_obs = self._obstacle_repulsion(px, py, obstacles)
+        f_obs = self._obstacle_repulsion(px, py, obstacles, cover)
         f_enemy = self._enemy_repulsion(px, py, enemies, seeing)
         f_ant = self._anticipation(px, py, enemies, enemy_vel, obstacles)
         f_esc = self._escape(px, py, f_des, f_obs, tx, ty)

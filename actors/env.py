@@ -104,6 +104,10 @@ class HavenNavEnv(gym.Env):
         ax, ay = self.cands.approach[action].tolist()
         gx, gy = world.goal.tolist()
         is_goal = action == 0
+        # The tracker drives to the approach point (the goal itself for the goal) with the chosen obstacle as
+        # cover: the centroid lies inside the obstacle, so aiming at it only makes the agent circle it.
+        aim = self.cands.approach[action].copy()
+        cover = int(self.cands.obstacle[action])
         self.subgoals.append(target)
         self.prev_action = action
         self.decisions += 1
@@ -116,7 +120,7 @@ class HavenNavEnv(gym.Env):
         exposed_steps = 0
         result = None
         while tau < cc.decision_steps:
-            result = world.step(self.track(target))
+            result = world.step(self.track(aim, cover))
             tau += 1
             x, y = world.xy
             new_sub, new_goal = math.hypot(x - tx, y - ty), math.hypot(x - gx, y - gy)
@@ -172,12 +176,15 @@ class HavenNavEnv(gym.Env):
         return render_rgb(self.world, self.subgoals, self.cands)
 
     # -- internals -----------------------------------------------------------------------------------
-    def track(self, target: np.ndarray) -> np.ndarray:
-        """The low-level command toward a subgoal: the given tracker, else HAVEN's potential field."""
+    def track(self, target: np.ndarray, cover: int = -1) -> np.ndarray:
+        """The low-level command toward a subgoal's approach point: the given tracker, else HAVEN's potential
+        field, which lets the agent close in on the `cover` obstacle."""
         world = self.world
         if self._tracker is not None:
             return self._tracker(world, target)
-        return self.controller.force(world.position, target, world.obstacles, world.enemies, world.enemy_velocity, world.seeing)
+        return self.controller.force(
+            world.position, target, world.obstacles, world.enemies, world.enemy_velocity, world.seeing, cover
+        )
 
     def _observe(self) -> dict[str, np.ndarray]:
         world = self.world

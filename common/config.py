@@ -138,6 +138,9 @@ class ControllerConfig:
     """Weight of the escape term that breaks local minima."""
     obstacle_influence: float = 1.5
     """Obstacles farther than this from the agent's surface exert no force (m)."""
+    cover_influence: float = 0.5
+    """Influence distance (m) of the obstacle chosen as cover: it repels only this close, so the agent
+    settles within reach of the approach point (approach_margin = 0.2 m off the surface)."""
     obstacle_gain: float = 2.0
     """Gain of the obstacle repulsion (1/d - 1/d0)/d^2 law."""
     enemy_gain: float = 1.5

@@ -175,45 +175,45 @@ def enemies_seeing(point: np.ndarray, enemies: EnemyState, occluders: "np.ndarra
     return np.flatnonzero(seen_by(np.asarray(point, dtype=float)[None], enemies, occluders)[0])
 
 
-def _ray_distances(origins: np.ndarray, dirs: np.ndarray, caps: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    """(M, R) distance from origin m along unit direction dirs[m, r] to the first edge, capped at caps[m, r].
+def _ray_distances(
+    origins: np.ndarray, cos: np.ndarray, sin: np.ndarray, caps: np.ndarray, edges: np.ndarray
+) -> np.ndarray:
+    """(M, R) distance from origin m along the unit direction (cos, sin)[m, r] to the first edge, capped at
+    caps[m, r].
 
-    Each origin only tests the edges whose bounding box meets the bounding box of its capped rays: with ~30
-    edges in a map and a 5 m sector that is a handful. All origins go through one (M, R, K) computation, K
-    the largest such count, shorter lists padded with zero-length edges (which never hit).
+    Each origin tests the edges whose bounding box meets the square around it of half-side its longest cap
+    (a handful of a map's ~30 edges), all origins in one (M, K, R) computation, K the largest such count.
+    Rows with fewer fill up with other edges: any edge's hit is a real one, the cull only saves work. With
+    arrays this small the time goes into the number of numpy calls, not their size.
     """
     if len(edges) == 0:
-        return caps.copy()
-    ends = origins[:, None] + caps[..., None] * dirs  # (M, R, 2) capped ray ends
-    ray_lo = np.minimum(ends.min(axis=1), origins)[:, None]  # (M, 1, 2)
-    ray_hi = np.maximum(ends.max(axis=1), origins)[:, None]
-    lo, hi = edges.min(axis=1), edges.max(axis=1)  # (E, 2) edge bounding boxes
-    near = ((lo[None] <= ray_hi) & (hi[None] >= ray_lo)).all(axis=2)  # (M, E)
-    count = near.sum(axis=1)
-    k = int(count.max())
+        return np.array(caps, dtype=float)
+    reach = caps.max(axis=1)[:, None, None]
+    lo, hi = np.minimum(edges[:, 0], edges[:, 1]), np.maximum(edges[:, 0], edges[:, 1])  # (E, 2) bounding boxes
+    near = ((lo[None] <= origins[:, None] + reach) & (hi[None] >= origins[:, None] - reach)).all(axis=2)  # (M, E)
+    k = int(near.sum(axis=1).max())
     if k == 0:
-        return caps.copy()
-    pick = np.argsort(~near, axis=1, kind="stable")[:, :k]  # (M, K) the near edges first
-    sel = edges[pick]  # (M, K, 2, 2)
-    a = sel[:, None, :, 0] - origins[:, None, None]  # edge starts relative to the origin, (M, 1, K, 2)
-    e = np.where((np.arange(k) < count[:, None])[:, None, :, None], sel[:, None, :, 1] - sel[:, None, :, 0], 0.0)
-    ax, ay, ex, ey = a[..., 0], a[..., 1], e[..., 0], e[..., 1]  # (M, 1, K)
-    dx, dy = dirs[..., 0:1], dirs[..., 1:2]  # (M, R, 1)
-    denom = dx * ey - dy * ex  # d x e, (M, R, K)
+        return np.array(caps, dtype=float)
+    sel = edges[np.argsort(~near, axis=1, kind="stable")[:, :k]]  # (M, K, 2, 2), the near edges first
+    a = sel[:, :, 0] - origins[:, None]  # edge starts relative to the origin, (M, K, 2)
+    e = sel[:, :, 1] - sel[:, :, 0]
+    ax, ay, ex, ey = a[..., 0:1], a[..., 1:2], e[..., 0:1], e[..., 1:2]  # (M, K, 1)
+    dx, dy = cos[:, None], sin[:, None]  # (M, 1, R)
+    denom = dx * ey - dy * ex  # d x e, (M, K, R)
     with np.errstate(divide="ignore", invalid="ignore"):
         t = (ax * ey - ay * ex) / denom  # along the ray: (a x e) / (d x e)
         s = (ax * dy - ay * dx) / denom  # along the edge: (a x d) / (d x e)
-    # NaN/inf from parallel rays (and padding) fail these comparisons, so they never hit.
-    t = np.where((t > 0) & (s >= 0) & (s <= 1), t, np.inf)
-    return np.minimum(caps, t.min(axis=2))
+    # NaN/inf from parallel rays fail these comparisons, so they never hit.
+    t = np.where((t > 0) & (np.abs(s - 0.5) <= 0.5), t, np.inf)
+    return np.minimum(caps, t.min(axis=1))
 
 
 def cast_rays(origin: np.ndarray, angles: np.ndarray, max_range: float, edges: np.ndarray) -> np.ndarray:
     """Distance along each ray from `origin` to the first edge, capped at max_range. angles: (R,)."""
-    angles = np.asarray(angles, dtype=float)
-    dirs = np.stack([np.cos(angles), np.sin(angles)], axis=-1)[None]
-    caps = np.full((1, len(angles)), float(max_range))
-    return _ray_distances(np.asarray(origin, dtype=float).reshape(1, 2), dirs, caps, np.asarray(edges, float))[0]
+    angles = np.asarray(angles, dtype=float).reshape(1, -1)
+    caps = np.full(angles.shape, float(max_range))
+    origin = np.asarray(origin, dtype=float).reshape(1, 2)
+    return _ray_distances(origin, np.cos(angles), np.sin(angles), caps, np.asarray(edges, float).reshape(-1, 2, 2))[0]
 
 
 @functools.lru_cache(maxsize=8)
@@ -239,30 +239,36 @@ def visibility_polygons(enemies: EnemyState, edges: np.ndarray, n_rays: int = 12
     """
     if n_rays < 2:
         raise ValueError(f"n_rays must be >= 2, got {n_rays}")
-    m = enemies.count
-    if m == 0:
+    if enemies.count == 0:
         return []
     scale, offset, in_sector = _ray_layout(n_rays)
     half = np.minimum(np.maximum(np.asarray(enemies.aperture, dtype=float), 0.0), 2 * np.pi)[:, None] / 2
     angles = np.asarray(enemies.heading, dtype=float)[:, None] + half * scale + offset
-    dirs = np.empty((*angles.shape, 2))  # (M, R, 2)
-    np.cos(angles, out=dirs[..., 0])
-    np.sin(angles, out=dirs[..., 1])
+    cos, sin = np.cos(angles), np.sin(angles)  # (M, R)
     # The arcs meet at the aperture edges: the ring's first ray is the sector's last, and its last ray closes
     # on the sector's first. Computed separately (h - a/2 + 2 pi against h - a/2) they differ by rounding,
     # which can fold the boundary back on itself where both rays hit the same wall.
-    dirs[:, n_rays] = dirs[:, n_rays - 1]
-    dirs[:, -1] = dirs[:, 0]
-    # A full circle's sector closes on itself and leaves the ring no arc: collapse both onto one ray.
-    full = half[:, 0] >= np.pi
-    if full.any():
-        dirs[full, n_rays - 1 :] = dirs[full, :1]
-    # A zero aperture has no sector and a full one no separate ring: no radial step in either case.
-    sector_cap = np.where(half > 0, max(enemies.fov_range, enemies.ring_range), enemies.ring_range)
-    ring_cap = np.where(half < np.pi, enemies.ring_range, sector_cap)
-    caps = np.where(in_sector, sector_cap, ring_cap)
-    dist = np.maximum(_ray_distances(enemies.pos, dirs, caps, np.asarray(edges, dtype=float)), _MIN_RAY)
-    return list(shapely.polygons(enemies.pos[:, None, :] + dist[..., None] * dirs))
+    for c in (cos, sin):
+        c[:, n_rays] = c[:, n_rays - 1]
+        c[:, -1] = c[:, 0]
+    far, ring = max(enemies.fov_range, enemies.ring_range), enemies.ring_range
+    if all(0.0 < h < math.pi for h in half[:, 0].tolist()):
+        caps = np.broadcast_to(np.where(in_sector, far, ring), angles.shape)
+    else:
+        # A full circle's sector closes on itself and leaves the ring no arc: collapse both onto one ray.
+        full = half[:, 0] >= np.pi
+        for c in (cos, sin):
+            c[full, n_rays - 1 :] = c[full, :1]
+        # A zero aperture has no sector and a full one no separate ring: no radial step in either case.
+        sector_cap = np.where(half > 0, far, ring)
+        caps = np.where(in_sector, sector_cap, np.where(full[:, None], sector_cap, ring))
+    pos = np.asarray(enemies.pos, dtype=float)
+    dist = np.maximum(_ray_distances(pos, cos, sin, caps, np.asarray(edges, dtype=float).reshape(-1, 2, 2)), _MIN_RAY)
+    coords = np.empty((*angles.shape, 2))
+    np.multiply(dist, cos, out=coords[..., 0])
+    np.multiply(dist, sin, out=coords[..., 1])
+    coords += pos[:, None, :]
+    return list(shapely.polygons(coords))
 
 
 def visibility_polygon(
@@ -275,9 +281,8 @@ def visibility_polygon(
     n_rays: int = 120,
 ) -> Polygon:
     """What one enemy sees (see `visibility_polygons`)."""
-    one = EnemyState(
-        np.asarray(pos, dtype=float).reshape(1, 2), np.array([heading], float), np.array([aperture], float), fov_range, ring_range
-    )
+    pos = np.asarray(pos, dtype=float).reshape(1, 2)
+    one = EnemyState(pos, np.array([heading], float), np.array([aperture], float), fov_range, ring_range)
     return visibility_polygons(one, edges, n_rays)[0]
 
 
@@ -318,14 +323,17 @@ class Obstacles:
         self._ee = np.maximum((self._e * self._e).sum(-1), _EPS)
         self._owner = np.repeat(np.arange(len(self.polygons)), [len(p) for p in self.polygons])
         # Plain-float layout for `blocked`: per obstacle its bounding box and its edges as (ax, ay, ex, ey).
-        self._boxes = [
-            (*(p.min(axis=0) - _EPS).tolist(), *(p.max(axis=0) + _EPS).tolist(), np.hstack([p, np.roll(p, -1, 0) - p]).tolist())
-            for p in self.polygons
-        ]
+        self._boxes: list[tuple[float, float, float, float, list[list[float]]]] = []
+        for p in self.polygons:
+            (x0, y0), (x1, y1) = (p.min(axis=0) - _EPS).tolist(), (p.max(axis=0) + _EPS).tolist()
+            self._boxes.append((x0, y0, x1, y1, np.hstack([p, np.roll(p, -1, 0) - p]).tolist()))
         # Single-point distance queries go to a static pymunk space: one C call beats a dozen small numpy ops.
         self._space = pymunk.Space()
-        for poly in self.polygons:
-            self._space.add(pymunk.Poly(self._space.static_body, [tuple(v) for v in poly.tolist()]))
+        self._index: dict[pymunk.Shape, int] = {}
+        for i, poly in enumerate(self.polygons):
+            shape = pymunk.Poly(self._space.static_body, [tuple(v) for v in poly.tolist()])
+            self._space.add(shape)
+            self._index[shape] = i
         self._filter = pymunk.ShapeFilter()
 
     def __len__(self) -> int:
@@ -350,11 +358,21 @@ class Obstacles:
                     return True
         return False
 
-    def near_list(self, x: float, y: float, max_distance: float) -> list[tuple[float, float, float]]:
-        """(px, py, signed distance) of the nearest surface point of every obstacle within max_distance of
-        (x, y), as plain floats; the distance is negative inside an obstacle."""
+    def _maybe_within(self, x: float, y: float, max_distance: float) -> bool:
+        """Whether some obstacle's bounding box comes within max_distance of (x, y): a cheap pre-check that
+        spares most pymunk queries (their Python wrapper costs more than the C query)."""
+        for x0, y0, x1, y1, _ in self._boxes:
+            if x0 - max_distance <= x <= x1 + max_distance and y0 - max_distance <= y <= y1 + max_distance:
+                return True
+        return False
+
+    def near_list(self, x: float, y: float, max_distance: float) -> list[tuple[float, float, float, int]]:
+        """(px, py, signed distance, obstacle index) of the nearest surface point of every obstacle within
+        max_distance of (x, y), as plain floats; the distance is negative inside an obstacle."""
+        if not self._maybe_within(x, y, max_distance):
+            return []
         hits = self._space.point_query((x, y), max_distance, self._filter)
-        return [(h.point.x, h.point.y, h.distance) for h in hits]
+        return [(h.point.x, h.point.y, h.distance, self._index[h.shape]) for h in hits]
 
     def near(self, point: np.ndarray, max_distance: float) -> tuple[np.ndarray, np.ndarray]:
         """Nearest surface point of every obstacle within max_distance of one point: ((n, 2), (n,)).
@@ -364,12 +382,15 @@ class Obstacles:
         hits = self.near_list(float(point[0]), float(point[1]), max_distance)
         if not hits:
             return np.zeros((0, 2)), np.zeros(0)
-        arr = np.array(hits)
+        arr = np.array(hits)[:, :3]
         return arr[:, :2], arr[:, 2]
 
     def nearest_within(self, point, max_distance: float) -> tuple[tuple[float, float], float] | None:
         """The nearest obstacle surface point within max_distance of one point and its signed distance."""
-        hit = self._space.point_query_nearest((float(point[0]), float(point[1])), max_distance, self._filter)
+        x, y = float(point[0]), float(point[1])
+        if not self._maybe_within(x, y, max_distance):
+            return None
+        hit = self._space.point_query_nearest((x, y), max_distance, self._filter)
         return None if hit is None else ((hit.point.x, hit.point.y), hit.distance)
 
     def distance(self, point) -> float:
