@@ -3,6 +3,7 @@
 A learned policy (haven) without --checkpoint trains: N actors connect to the learner over Zenoh.
 Anything else runs --episodes locally on evaluation maps and prints the SPEC section 5 metrics.
 `python -m actors eval --help`: the evaluation protocol (every method on the same seeds, with CIs).
+`python -m actors --bridge ros2 --help`: drive a ROS 2 robot or a Unity scene through Zenoh (docs/3d-transfer.md).
 """
 
 from __future__ import annotations
@@ -61,6 +62,13 @@ def summary_line(policy: str, results: list[dict[str, float]]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["--bridge"]:
+        if argv[1:2] != ["ros2"]:
+            print("error: --bridge takes 'ros2'", file=sys.stderr)
+            return 2
+        from actors.bridge.__main__ import main as bridge_main
+
+        return bridge_main(argv[2:])
     if argv[:1] == ["eval"]:
         from actors.evaluate import main as eval_main
 

@@ -56,7 +56,8 @@ def draw(ax, world: World, subgoals: list[np.ndarray] | None = None, cands: Cand
         ax.add_collection(
             LineCollection(np.stack([cands.points[obst], cands.approach[obst]], axis=1), colors="0.5", lw=0.6, zorder=5)
         )
-        ax.scatter(*cands.approach[obst].T, marker=".", c=np.where(ok[obst], "tab:green", "0.6"), s=25, zorder=6, label="approach points")
+        colors = np.where(ok[obst], "tab:green", "0.6")
+        ax.scatter(*cands.approach[obst].T, marker=".", c=colors, s=25, zorder=6, label="approach points")
     if subgoals:
         sg = np.asarray(subgoals)
         ax.scatter(sg[:, 0], sg[:, 1], marker="*", c="gold", edgecolors="k", s=140, zorder=7, label="chosen subgoals")

@@ -135,15 +135,16 @@ def tune(name: str, grid: list[dict[str, Any]], maps: list[int], episode_seeds: 
             vals = [r[key] for r in rs if not math.isnan(r[key])]
             return float(np.mean(vals)) if vals else math.nan
 
-        rows.append((params, mean("success"), mean("collision"), mean("exposure"), mean("path_length"), mean("time_to_goal")))
+        se = float(np.std([r["exposure"] for r in rs], ddof=1) / math.sqrt(len(rs))) if len(rs) > 1 else math.nan
+        rows.append((params, mean("success"), mean("collision"), mean("exposure"), se, mean("path_length"), mean("time_to_goal")))
     rows.sort(key=lambda r: (-r[1], r[2], r[3]))
     print(f"{name}: {len(grid)} settings x {n} episodes (maps {maps[0]}-{maps[-1]}, episode seeds {episode_seeds}), "
           f"{time.perf_counter() - start:.0f} s")
-    print("| params | success | collision | exposure (s) | path (m) | time to goal (s) |")
+    print("| params | success | collision | exposure (s) +- s.e. | path (m) | time to goal (s) |")
     print("|---|---|---|---|---|---|")
-    for params, succ, coll, expo, path, ttg in rows:
+    for params, succ, coll, expo, se, path, ttg in rows:
         text = ", ".join(f"{k}={v}" for k, v in params.items()) or "defaults"
-        print(f"| {text} | {succ:.3f} | {coll:.3f} | {expo:.2f} | {path:.1f} | {ttg:.1f} |")
+        print(f"| {text} | {succ:.3f} | {coll:.3f} | {expo:.2f} +- {se:.2f} | {path:.1f} | {ttg:.1f} |")
 
 
 def main(argv: list[str] | None = None) -> int:

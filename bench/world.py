@@ -3,7 +3,8 @@
     python bench/world.py [--episodes 8] [--repeats 3] [--obstacles 6] [--enemies 5] [--polygons 400]
 
 Loops (each on evaluation-style maps, fixed seeds, resets included; exposure is checked every step):
-- world floor: `World.step` under a straight-to-goal command (integrator, pymunk, enemies, exposure, metrics);
+- world floor: `World.step` with the agent standing still, 150 steps per episode (integrator, pymunk,
+  enemies, exposure, metrics: what every method pays);
 - pf-fov: the PF + predicted-FoV baseline (the world plus HAVEN's controller every step);
 - env: `HavenNavEnv` always choosing the goal (the controller every step, and at every decision, i.e. every
   H = 20 steps, visibility polygons, candidates, features and history).
@@ -60,15 +61,13 @@ def best_rate(loop: Callable[[], int], repeats: int) -> tuple[float, float]:
     return cpu, wall
 
 
-def world_floor(cfg: EnvConfig, episodes: int) -> int:
-    steps = 0
+def world_floor(cfg: EnvConfig, episodes: int, steps_per_episode: int = 150) -> int:
+    zero = np.zeros(2)
     for map_seed in range(episodes):
         world = World(cfg.world, map_seed, 0)
-        while not world.done:
-            d = world.goal - world.position
-            world.step(d / max(float(np.hypot(*d)), 1e-9) * cfg.world.v_max)
-        steps += world.t
-    return steps
+        for _ in range(steps_per_episode):
+            world.step(zero)
+    return episodes * steps_per_episode
 
 
 def pf_fov(cfg: EnvConfig, episodes: int) -> int:
@@ -123,38 +122,41 @@ def poses(cfg: EnvConfig, count: int) -> list[tuple[World, EnemyState]]:
     return out[:count]
 
 
+def timed(fn: Callable[[], object]) -> tuple[object, float, float]:
+    """(result, wall seconds, CPU seconds) of one call."""
+    w0, c0 = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - w0, time.process_time() - c0
+
+
 def bench_polygons(cfg: EnvConfig, count: int) -> None:
     wc = cfg.world
     snaps = poses(cfg, count)
-    single, batched, reference, unions, diffs = [], [], [], [], []
+    rows: dict[str, list[tuple[float, float]]] = {"one call": [], "batched": [], "reference": [], "union": []}
+    diffs = []
     for world, e in snaps:
         args = (e.pos[0], float(e.heading[0]), float(e.aperture[0]), wc.fov_range, wc.ring_range, world.ray_edges)
-        t0 = time.perf_counter()
-        fast = visibility_polygon(*args, wc.n_rays)
-        t1 = time.perf_counter()
-        ref = reference_polygon(*args, wc.n_rays)
-        t2 = time.perf_counter()
-        polys = visibility_polygons(e, world.ray_edges, wc.n_rays)
-        t3 = time.perf_counter()
-        visibility_union(polys)
-        t4 = time.perf_counter()
-        single.append(t1 - t0)
-        reference.append(t2 - t1)
-        batched.append((t3 - t2) / e.count)
-        unions.append(t4 - t3)
+        fast, *t_fast = timed(lambda: visibility_polygon(*args, wc.n_rays))
+        ref, *t_ref = timed(lambda: reference_polygon(*args, wc.n_rays))
+        polys, *t_batch = timed(lambda: visibility_polygons(e, world.ray_edges, wc.n_rays))
+        _, *t_union = timed(lambda: visibility_union(polys))
+        rows["one call"].append(t_fast)
+        rows["reference"].append(t_ref)
+        rows["batched"].append((t_batch[0] / e.count, t_batch[1] / e.count))
+        rows["union"].append(t_union)
         diffs.append(fast.symmetric_difference(ref).area / ref.area)
-    ms = 1e3
-    med_single = statistics.median(single) * ms
-    med_ref = statistics.median(reference) * ms
-    print(f"visibility polygon ({len(snaps)} poses, {wc.n_rays} sector rays):")
+    med = {k: (statistics.median(w for w, _ in v) * 1e3, statistics.median(c for _, c in v) * 1e3) for k, v in rows.items()}
+    m = snaps[0][1].count
+    print(f"visibility polygon, median ms wall | CPU ({len(snaps)} poses, {wc.n_rays} sector rays):")
+    ok = "met" if med["one call"][0] <= POLYGON_GOAL_MS else "NOT met"
+    print(f"  one call        {med['one call'][0]:.3f} | {med['one call'][1]:.3f}   (goal <= {POLYGON_GOAL_MS} ms wall: {ok})")
+    print(f"  batched         {med['batched'][0]:.3f} | {med['batched'][1]:.3f}   per polygon, {m} enemies per call")
     print(
-        f"  one call        median {med_single:.3f} ms  (goal <= {POLYGON_GOAL_MS} ms: "
-        f"{'met' if med_single <= POLYGON_GOAL_MS else 'NOT met'})"
+        f"  reference       {med['reference'][0]:.3f} | {med['reference'][1]:.3f}   sector + ring + union, "
+        f"{med['reference'][0] / med['one call'][0]:.1f}x the one call"
     )
-    print(f"  batched         median {statistics.median(batched) * ms:.3f} ms per polygon ({snaps[0][1].count} enemies)")
-    print(f"  reference       median {med_ref:.3f} ms  (sector + ring + union; {med_ref / med_single:.1f}x the one call)")
+    print(f"  union of {m}      {med['union'][0]:.3f} | {med['union'][1]:.3f}   (built only on demand)")
     print(f"  area vs reference: mean relative difference {np.mean(diffs) * 100:.2f} %, max {np.max(diffs) * 100:.2f} %")
-    print(f"  union of {snaps[0][1].count} (only built on demand): median {statistics.median(unions) * ms:.3f} ms")
 
 
 def main(argv: list[str] | None = None) -> int:

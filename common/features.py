@@ -70,6 +70,11 @@ def make_candidates(
     the goal is, a near-duplicate of an earlier valid candidate, one whose approach point lies in the union
     of current enemy visibility polygons (`visible_region`: that union as a shapely geometry, or the
     polygons themselves, see `points_in`). The goal is never masked, so there is always a valid action.
+
+    Also masked: a candidate already reached (within `subgoal_reached` of its centroid or `approach_reached`
+    of its approach point). Beside a large obstacle the centroid can be more than `min_distance` away while
+    the approach point is where the agent stands; choosing it would end the decision after one step and pay
+    the subgoal bonus for standing still, over and over.
     """
     C = cfg.max_candidates
     points = np.zeros((C, 2))
@@ -91,7 +96,9 @@ def make_candidates(
         approach[1 : n + 1] = nearest + out * (agent_radius + cfg.approach_margin)
         owner[1 : n + 1] = order
         d = d_cent[order]
+        d_approach = np.hypot(*(approach[1 : n + 1] - agent_pos).T)
         valid = (d >= cfg.min_distance) & (d <= d_goal)
+        valid &= (d > cfg.subgoal_reached) & (d_approach > cfg.approach_reached)
         valid &= ~points_in(visible_region, approach[1 : n + 1])
         kept = [tuple(points[0].tolist())]
         for i, (x, y) in enumerate(points[1 : n + 1].tolist(), start=1):

@@ -94,6 +94,18 @@ def test_fov_mask_is_tested_at_the_approach_point_not_the_centroid():
     assert candidates((0, 0), (10, 0), [C], visibility_polygons(away, Obstacles([C]).edges)).mask[1]
 
 
+def test_already_reached_candidates_are_masked():
+    """Beside a large obstacle's vertex the centroid is over 2 m away but the approach point is underfoot."""
+    big = np.array([[2.5, 0.0], [5.0, -2.0], [5.0, 2.0]])  # centroid (4.17, 0), vertex toward the agent
+    here = candidates((2.1, 0.0), (12, 0), [big])
+    assert np.hypot(*(here.points[1] - [2.1, 0.0])) > CFG.min_distance
+    assert np.hypot(*(here.approach[1] - [2.1, 0.0])) <= CFG.approach_reached
+    assert not here.mask[1]
+    # A step back, arrival is still ahead: valid.
+    back = candidates((1.4, 0.0), (12, 0), [big])
+    assert np.hypot(*(back.approach[1] - [1.4, 0.0])) > CFG.approach_reached and back.mask[1]
+
+
 def test_goal_is_never_masked():
     region = box(8, -2, 12, 2)  # the goal is watched
     c = candidates((9.0, 0.0), (10, 0), [square(4.0, 3.0, 0.5)], region)  # and within 2 m of the agent

@@ -3,18 +3,19 @@
 Connects to a robot's (or a Unity scene's) zenoh-bridge-ros2dds at --endpoint and drives it: PointCloud2 +
 Odometry in, Twist out (see actors/bridge/loop.py and docs/3d-transfer.md). With --sim the simulated robot
 of actors/bridge/sim_robot.py runs in this process too, listening on --endpoint, so one command shows the
-whole loop. Ctrl-C stops the robot (zero twist) and exits.
+whole loop. Ctrl-C or SIGTERM stops the robot (zero twist) and exits.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import logging
+import signal
 import sys
 import threading
 
-from actors.bridge.loop import Bridge, BridgeConfig
-from actors.bridge.sim_robot import SimRobotConfig, open_robot_session, run_sim_robot
+from actors.bridge.loop import Bridge, BridgeConfig, make_selector
+from actors.bridge.sim_robot import SimRobotConfig, open_robot_session, run_sim_robot, sim_for_bridge
 from common.config import ZenohConfig
 
 log = logging.getLogger("actors.bridge")
@@ -36,20 +37,6 @@ class BridgeApp:
     """Stop after this many control periods; 0 = until Ctrl-C (or, with --sim, the end of the episode)."""
 
 
-def sim_for_bridge(robot: SimRobotConfig, bridge: BridgeConfig) -> SimRobotConfig:
-    """``robot`` publishing and subscribing on exactly the bridge's keys."""
-    return dataclasses.replace(
-        robot,
-        namespace=bridge.namespace,
-        cloud_topic=bridge.cloud_topic,
-        odom_topic=bridge.odom_topic,
-        cmd_vel_topic=bridge.cmd_vel_topic,
-        goal_topic=bridge.goal_topic,
-        enemies_key=bridge.enemies_key,
-        status_key=bridge.status_key,
-    )
-
-
 def main(argv: list[str] | None = None) -> int:
     """Parse ``argv`` (without the program name), run the bridge, return the exit code."""
     from common.config import ConfigError, parse_cli
@@ -60,15 +47,17 @@ def main(argv: list[str] | None = None) -> int:
         app = parse_cli(BridgeApp, sys.argv[1:] if argv is None else argv, __doc__)
         if app.sim and app.robot.lockstep and app.bridge.trigger != "cloud":
             raise ValueError("--robot.lockstep needs --bridge.trigger cloud (the bridge must answer every cloud)")
+        selector = make_selector(app.bridge)  # a bad checkpoint fails here, before any session opens
         robot_session = open_robot_session(app.zenoh) if app.sim else None
         session = open_session(app.zenoh, "bridge")
-        bridge = Bridge(app.bridge, session)
+        bridge = Bridge(app.bridge, session, selector)
     except (ConfigError, ValueError, ZenohSessionError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     keys = ", ".join(f"{name} {key!r}" for name, key in bridge.keys.items() if key)
     log.info("bridge: %s selector via %s; keys: %s", app.bridge.selector, app.zenoh.endpoint, keys)
     stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())  # a service manager's stop also stops the robot
     sim_thread = None
     if robot_session is not None:
         robot_cfg = sim_for_bridge(app.robot, app.bridge)

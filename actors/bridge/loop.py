@@ -103,7 +103,8 @@ class BridgeConfig:
     cmd_vel_topic: str = "cmd_vel"
     """geometry_msgs/Twist topic the bridge publishes (linear.x = v, angular.z = omega)."""
     goal_topic: str = "goal_pose"
-    """geometry_msgs/PoseStamped topic that sets the goal (RViz's '2D Goal Pose'); '' = only ``goal``."""
+    """geometry_msgs/PoseStamped topic that sets the goal (RViz's '2D Goal Pose'), in the odometry's frame;
+    '' = only ``goal``."""
     enemies_key: str = "haven/enemies"
     """Zenoh key (used verbatim, not a ROS topic) of the msgpack enemies message; '' = no enemies."""
     status_key: str = "haven/bridge/status"
@@ -136,13 +137,14 @@ class BridgeConfig:
     """Speed the potential field is scaled to (the 2D world's v_max the weights were trained with)."""
     v_max: float = _WORLD.v_max
     """Cap on the commanded forward speed |linear.x| (m/s)."""
-    omega_max: float = 1.5
-    """Cap on the commanded yaw rate |angular.z| (rad/s)."""
+    omega_max: float = 3.0
+    """Cap on the commanded yaw rate |angular.z| (rad/s): set the robot's limit (TurtleBot3 2.8, Jackal 4)."""
     heading_scaling: bool = False
     """Scale v by max(cos(heading error), 0) so the robot turns in place before driving (off = the paper's
     v = |F|)."""
     odom_to_map: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    """Pose (x, y, yaw) of the odometry frame in the map frame (a static transform)."""
+    """Pose (x, y, yaw) of the robot's world frame - the frame of its odometry, goal and enemies messages - in
+    the map frame the DTQN was trained in (a static transform)."""
     cloud_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Planar pose (x, y, yaw) of the cloud's frame in the robot frame (LiDAR mounting); its height goes in
     ``polygen.sensor_height``."""
@@ -184,6 +186,10 @@ class BridgeConfig:
     """Potential-field weights and gains, as in training."""
 
     def __post_init__(self) -> None:
+        if self.goal is not None:  # a TOML file gives a list
+            if len(self.goal) != 2:
+                raise ValueError(f"bridge goal must be (x, y) or None, got {self.goal!r}")
+            self.goal = (float(self.goal[0]), float(self.goal[1]))
         positive = ("period", "stale_timeout", "enemies_timeout", "goal_radius", "agent_radius", "v_ref", "v_max",
                     "omega_max", "match_distance")  # fmt: skip
         for name in positive:
@@ -248,6 +254,17 @@ def no_enemies(fov_range: float = _WORLD.fov_range, ring_range: float = _WORLD.r
     """An empty report (nothing known about enemies)."""
     state = EnemyState(np.zeros((0, 2)), np.zeros(0), np.zeros(0), fov_range, ring_range)
     return EnemyReport(state, np.zeros((0, 2)), False)
+
+
+def enemy_defaults(cfg: BridgeConfig) -> dict[str, Any]:
+    """The :func:`decode_enemies` keyword arguments ``cfg`` implies (its defaults for omitted fields)."""
+    return {
+        "aperture_deg": cfg.enemy_aperture_deg,
+        "fov_range": cfg.enemy_fov_range,
+        "ring_range": cfg.enemy_ring_range,
+        "speed": cfg.enemy_speed,
+        "max_enemies": cfg.max_enemies,
+    }
 
 
 def _number(entry: Mapping[str, Any], key: str, index: int, default: float | None = None) -> float:
@@ -416,6 +433,17 @@ def odometry_in_map(pose: ros_msgs.OdometryPose, odom_to_map: tuple[float, float
     return ros_msgs.OdometryPose(x, y, yaw, c * pose.vx - s * pose.vy, s * pose.vx + c * pose.vy)
 
 
+def enemies_in_map(report: EnemyReport, odom_to_map: tuple[float, float, float]) -> EnemyReport:
+    """An enemies report from the robot's world frame into the map frame (positions, headings, velocities)."""
+    if odom_to_map == (0.0, 0.0, 0.0):
+        return report
+    tx, ty, yaw = odom_to_map
+    rotation = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
+    s = report.state
+    state = EnemyState(s.pos @ rotation.T + (tx, ty), s.heading + yaw, s.aperture, s.fov_range, s.ring_range)
+    return dataclasses.replace(report, state=state, velocity=report.velocity @ rotation.T)
+
+
 @dataclasses.dataclass(frozen=True)
 class Command:
     """One control period's output."""
@@ -440,9 +468,10 @@ class Decision:
     mask: np.ndarray
     """(C,) validity mask the choice was made under."""
     target: np.ndarray
-    """(2,) subgoal the controller tracks (the candidate's centroid, or the goal)."""
+    """(2,) the chosen subgoal (the candidate's centroid, or the goal)."""
     approach: np.ndarray
-    """(2,) the candidate's approach point (arrival within approach_reached also counts)."""
+    """(2,) the candidate's approach point, which the controller drives to as in 2D (arrival within
+    approach_reached also counts)."""
     n_obstacles: int
     """Obstacles known at the decision."""
 
@@ -532,10 +561,23 @@ class BridgePlanner:
         seeing = np.flatnonzero(seen_by(pos[None], state, self.obstacles.edges)[0])
         if self._decision_due(pos):
             self._decide(pos, np.array([pose.vx, pose.vy]), state, seeing)
-        force = self.controller.force(pos, self.decision.target, self.obstacles, state, report.velocity, seeing)
+        force = self.controller.force(
+            pos, self.decision.approach, self.obstacles, state, report.velocity, seeing, self._cover()
+        )
         v, omega = force_to_twist(force, pose.yaw, cfg.period, cfg.v_max, cfg.omega_max, cfg.heading_scaling)
         self.periods_since_decision += 1
         return Command(v, omega, "track", (float(force[0]), float(force[1])))
+
+    def _cover(self) -> int:
+        """The obstacle the current subgoal takes cover behind, as in 2D (-1 for the goal). Perceived polygons
+        are rebuilt every frame, so it is found again each period: the one nearest the approach point."""
+        d = self.decision
+        if d.index == 0:
+            return -1
+        cc = self.cfg.candidates
+        ax, ay = float(d.approach[0]), float(d.approach[1])
+        near = self.obstacles.near_list(ax, ay, self.cfg.agent_radius + cc.approach_margin + 0.3)
+        return min(near, key=lambda hit: hit[2])[3] if near else -1
 
     def _decision_due(self, pos: np.ndarray) -> bool:
         d = self.decision
@@ -740,6 +782,7 @@ class Bridge:
             log.warning("bridge: dropped a goal message: %s", exc)
             return
         self.stats["goals"] += 1
+        x, y, _ = compose(self.cfg.odom_to_map, (x, y, 0.0))
         if self.planner.set_goal((x, y)):
             log.info("bridge: new goal (%.2f, %.2f)", x, y)
 
@@ -764,10 +807,7 @@ class Bridge:
         item = self._inputs["enemies"].take() if "enemies" in self._inputs else None
         if item is not None:
             try:
-                report = decode_enemies(
-                    item[0], aperture_deg=cfg.enemy_aperture_deg, fov_range=cfg.enemy_fov_range,
-                    ring_range=cfg.enemy_ring_range, speed=cfg.enemy_speed, max_enemies=cfg.max_enemies,
-                )  # fmt: skip
+                report = enemies_in_map(decode_enemies(item[0], **enemy_defaults(cfg)), cfg.odom_to_map)
             except WireError as exc:
                 self.stats["dropped_enemies"] += 1
                 self.stats[f"dropped_enemies_{exc.reason}"] += 1

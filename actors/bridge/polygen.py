@@ -74,6 +74,10 @@ class PolyGenConfig:
             raise ValueError(f"need 0 <= min_range < max_range, got {self.min_range} and {self.max_range}")
         if not self.resolution > 0.0:
             raise ValueError(f"resolution must be positive, got {self.resolution}")
+        if self.window is not None:  # a TOML file gives a list
+            if len(self.window) != 4:
+                raise ValueError(f"window must be (xmin, ymin, xmax, ymax), got {self.window!r}")
+            object.__setattr__(self, "window", tuple(float(v) for v in self.window))
         if self.window is not None and not (self.window[0] < self.window[2] and self.window[1] < self.window[3]):
             raise ValueError(f"window must be (xmin, ymin, xmax, ymax) with min < max, got {self.window}")
         for name in ("min_cell_points", "min_cluster_cells"):

@@ -52,8 +52,20 @@ import zenoh
 
 from actors.bridge import ros_msgs
 from actors.bridge.command import wrap_angle
-from actors.bridge.loop import encode_enemies, ros_topic_key, validate_key
-from actors.world import StepResult, World
+from actors.bridge.loop import (
+    Bridge,
+    BridgeConfig,
+    BridgePlanner,
+    Selector,
+    decode_enemies,
+    encode_enemies,
+    enemies_in_map,
+    enemy_defaults,
+    odometry_in_map,
+    ros_topic_key,
+    validate_key,
+)
+from actors.world import StepResult, World, WorldMap
 from common.config import WorldConfig, ZenohConfig
 from common.geometry import box_edges, cast_rays
 from common.wire import PROTOCOL_VERSION
@@ -136,7 +148,7 @@ class SimRobotConfig:
     """Real time: a twist older than this (s) is ignored and the robot gets a zero command."""
     connect_timeout: float = 20.0
     """How long to wait for a bridge to subscribe to the cloud and odometry, and for its first twist (s)."""
-    omega_max: float = 1.5
+    omega_max: float = 3.0
     """The robot's own yaw-rate limit (rad/s); larger commands saturate."""
     motion: str = "speed-loop"
     """'speed-loop' (a velocity-controlled robot, acceleration-limited) or 'smoothed' (the 2D integrator)."""
@@ -174,14 +186,17 @@ class SimRobotConfig:
 
 
 class SimRobot:
-    """The world, the robot's heading and its LiDAR; no I/O (``run_sim_robot`` adds Zenoh)."""
+    """The world, the robot's heading and its LiDAR; no I/O (``run_sim_robot`` adds Zenoh).
 
-    def __init__(self, cfg: SimRobotConfig):
+    ``world_map`` replaces the map ``map_seed`` would generate (e.g. a hand-made scene in a test).
+    """
+
+    def __init__(self, cfg: SimRobotConfig, world_map: WorldMap | None = None):
         self.cfg = cfg
         wc = cfg.world
         if cfg.motion == "speed-loop":  # the robot's own speed loop is its inertia; smoothing does not shape draws
             wc = dataclasses.replace(wc, smoothing=0.0)
-        self.world = World(wc, cfg.map_seed, cfg.episode_seed)
+        self.world = World(wc, cfg.map_seed, cfg.episode_seed, world_map)
         self.speed = 0.0
         start, goal = np.asarray(wc.start, dtype=float), np.asarray(wc.goal, dtype=float)
         self.yaw = wrap_angle(math.atan2(*(goal - start)[::-1]) if cfg.start_yaw is None else cfg.start_yaw)
@@ -329,13 +344,14 @@ def encode_result(result: dict[str, Any]) -> bytes:
 
 
 def decode_result(payload: bytes) -> dict[str, Any]:
-    """Inverse of :func:`encode_result`; ValueError for anything else."""
+    """Inverse of :func:`encode_result` (the fields without ``v``); ValueError for anything else."""
     try:
         message = msgpack.unpackb(payload, raw=False)
     except Exception as exc:  # msgpack raises several unrelated types
         raise ValueError(f"sim result does not unpack: {exc}") from None
     if not isinstance(message, dict) or message.get("v") != PROTOCOL_VERSION or "success" not in message:
         raise ValueError(f"not a sim result message: {message!r:.200}")
+    del message["v"]
     return message
 
 
@@ -477,6 +493,85 @@ def run_sim_robot(cfg: SimRobotConfig, session: zenoh.Session, stop: threading.E
             subscriber.undeclare()
         for publisher in publishers.values():
             publisher.undeclare()
+
+
+def sim_for_bridge(robot: SimRobotConfig, bridge: BridgeConfig) -> SimRobotConfig:
+    """``robot`` publishing and subscribing on exactly the keys ``bridge`` uses."""
+    return dataclasses.replace(
+        robot,
+        namespace=bridge.namespace,
+        cloud_topic=bridge.cloud_topic,
+        odom_topic=bridge.odom_topic,
+        cmd_vel_topic=bridge.cmd_vel_topic,
+        goal_topic=bridge.goal_topic,
+        enemies_key=bridge.enemies_key,
+        status_key=bridge.status_key,
+    )
+
+
+def drive_in_process(
+    robot: SimRobot, planner: BridgePlanner, timings: dict[str, list[float]] | None = None
+) -> dict[str, Any]:
+    """Run ``robot``'s episode with ``planner`` in this thread, through the same bytes and decoders the
+    Zenoh bridge uses (no transport): a lockstep run gives the same episode. Returns :meth:`SimRobot.result`.
+
+    With ``timings``, appends per control period the seconds spent in: sensors (the simulated robot), decode
+    (CDR + enemies message), perceive (PolyGen + persistence), act (decision when due + controller), and
+    under "decided" 1.0 for a period with a high-level decision, else 0.0.
+    """
+    cfg = planner.cfg
+    defaults = enemy_defaults(cfg)
+    while not robot.world.done:
+        t0 = time.perf_counter()
+        messages = robot.messages()
+        t1 = time.perf_counter()
+        pose = odometry_in_map(ros_msgs.odometry_pose(ros_msgs.decode_odometry(messages["odom"])), cfg.odom_to_map)
+        enemies = enemies_in_map(decode_enemies(messages["enemies"], **defaults), cfg.odom_to_map) if cfg.enemies_key else None
+        points = ros_msgs.pointcloud_xyz(ros_msgs.decode_pointcloud2(messages["cloud"]))
+        t2 = time.perf_counter()
+        planner.perceive(points, (pose.x, pose.y, pose.yaw), enemies)
+        decisions = planner.decision_count
+        t3 = time.perf_counter()
+        command = planner.act(pose, enemies)
+        t4 = time.perf_counter()
+        if timings is not None:
+            decided = float(planner.decision_count > decisions)
+            for name, value in (("sensors", t1 - t0), ("decode", t2 - t1), ("perceive", t3 - t2), ("act", t4 - t3), ("decided", decided)):
+                timings.setdefault(name, []).append(value)
+        robot.apply(command.v, command.omega)
+    return robot.result()
+
+
+def run_bridged_episode(
+    bridge_cfg: BridgeConfig, robot_cfg: SimRobotConfig, selector: Selector | None = None
+) -> tuple[dict[str, Any], dict[str, int]]:
+    """One lockstep episode: the simulated robot and a :class:`Bridge` in this process, each with its own
+    Zenoh session on a free loopback port (scouting off). Returns (the robot's result, the bridge's stats).
+
+    Forces trigger 'cloud' on the bridge, lockstep on the robot and the bridge's key names on the robot.
+    """
+    from common.zenoh_session import free_tcp_endpoint, open_session
+
+    bridge_cfg = dataclasses.replace(bridge_cfg, trigger="cloud")
+    robot_cfg = dataclasses.replace(sim_for_bridge(robot_cfg, bridge_cfg), lockstep=True)
+    zcfg = ZenohConfig(endpoint=free_tcp_endpoint())
+    robot_session = open_robot_session(zcfg)
+    bridge_session = open_session(zcfg, "bridge")
+    stop = threading.Event()
+    try:
+        bridge = Bridge(bridge_cfg, bridge_session, selector)
+        thread = threading.Thread(target=bridge.run, args=(stop,), name="bridge", daemon=True)
+        thread.start()
+        try:
+            result = run_sim_robot(robot_cfg, robot_session, stop)
+        finally:
+            stop.set()
+            thread.join(timeout=10.0)
+            bridge.close()
+        return result, dict(bridge.stats)
+    finally:
+        bridge_session.close()
+        robot_session.close()
 
 
 @dataclasses.dataclass

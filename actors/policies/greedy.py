@@ -43,9 +43,9 @@ class GreedyPolicy:
     def __init__(
         self,
         n_headings: int = 36,
-        lookahead: float = 1.0,
+        lookahead: float = 2.0,
         n_checks: int = 3,
-        safe_gap: float = 0.5,
+        safe_gap: float = 0.3,
         w_clearance: float = 1.0,
         w_exposure: float = 1.0,
         command_limit: float = 2.0,

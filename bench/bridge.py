@@ -1,0 +1,156 @@
+"""The 3D-transfer bridge: loop time per control period, and the bridged policy against pure 2D.
+
+    python bench/bridge.py [--maps 5] [--map-start 0] [--episode-seed 0] [--checkpoint FILE]
+                           [--motion speed-loop|smoothed]
+
+1. Loop time (one core, as a robot's companion computer would give it): the bridge's work per control
+   period on the simulated robot - decode (PointCloud2 + Odometry CDR + the enemies message), perceive
+   (PolyGen + persistence filter), act (candidates, 16-D features, history and the DTQN when a decision is
+   due, then the potential-field controller and the twist) - against the 10 Hz budget of 100 ms. The
+   selector is the DTQN of --checkpoint, or a freshly initialized DTQN of the same architecture (the same
+   cost). Baseline in the same process: one low-level step of the 2D HavenNav env with the same DTQN
+   (world physics included), i.e. what the policy costs when perception is free.
+2. Outcomes: the same maps and episode seed, the same selector, bridged (simulated robot + bridge over
+   real Zenoh sessions on loopback, lockstep) versus pure 2D (``actors.rollout.run_episode``). The selector
+   is 'goal' (always the goal candidate) and, with --checkpoint, also the DTQN.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"  # before numpy loads: one core, as the budget says
+
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import math  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from actors.bridge.loop import BridgeConfig, BridgePlanner, GoalSelector, make_selector  # noqa: E402
+from actors.bridge.sim_robot import SimRobot, SimRobotConfig, drive_in_process, run_bridged_episode  # noqa: E402
+from actors.env import HavenNavEnv  # noqa: E402
+from actors.policies.haven import HavenPolicy  # noqa: E402
+from actors.rollout import run_episode  # noqa: E402
+from common.checkpoint import save_checkpoint  # noqa: E402
+from common.config import EnvConfig, ModelConfig  # noqa: E402
+from common.model import DTQN, model_to_dict  # noqa: E402
+
+BUDGET_MS = 100.0
+METRICS = ("success", "collision", "exposure", "exposure_fraction", "time_to_goal", "path_length", "min_clearance")
+
+
+def fresh_checkpoint(directory: str) -> str:
+    """A freshly initialized DTQN in the learner's checkpoint layout (same cost as trained weights)."""
+    torch.manual_seed(0)
+    cfg = ModelConfig()
+    path = str(Path(directory) / "fresh-dtqn.pt")
+    save_checkpoint(path, {"dqn": {"model": model_to_dict(cfg), "online": DTQN(cfg).state_dict(), "updates": 0}})
+    return path
+
+
+def percentiles(values_s: list[float]) -> str:
+    ms = 1e3 * np.asarray(values_s)
+    return f"median {np.median(ms):6.2f}  p95 {np.percentile(ms, 95):6.2f}  max {ms.max():6.2f} ms"
+
+
+def loop_time(maps: list[int], episode_seed: int, checkpoint: str, robot: SimRobotConfig) -> None:
+    bridge = BridgeConfig(selector="dtqn", checkpoint=checkpoint, progress_seconds=0.0)
+    timings: dict[str, list[float]] = {}
+    for map_seed in maps:
+        cfg = dataclasses.replace(robot, map_seed=map_seed, episode_seed=episode_seed)
+        drive_in_process(SimRobot(cfg), BridgePlanner(bridge), timings)
+    t = {k: np.asarray(v) for k, v in timings.items()}
+    total = t["decode"] + t["perceive"] + t["act"]
+    decided = t["decided"] > 0
+    print(f"1. Bridge loop time per control period, one core ({len(total)} periods on maps {maps[0]}..{maps[-1]}, DTQN selector)")
+    print(f"   decode (cloud + odometry + enemies)   {percentiles(t['decode'])}")
+    print(f"   perceive (PolyGen + persistence)      {percentiles(t['perceive'])}")
+    print(f"   act, decision periods ({decided.sum():4d})        {percentiles(t['act'][decided])}")
+    print(f"   act, tracking periods ({(~decided).sum():4d})        {percentiles(t['act'][~decided])}")
+    print(f"   total                                 {percentiles(total)}")
+    print(f"   budget {BUDGET_MS:.0f} ms (10 Hz): p95 uses {np.percentile(total, 95) * 1e3 / BUDGET_MS * 100:.0f} %, "
+          f"max {total.max() * 1e3 / BUDGET_MS * 100:.0f} %; periods over budget: {(total * 1e3 > BUDGET_MS).sum()}")
+    print(f"   (not the bridge's: the simulated robot's scan + CDR encoding {percentiles(t['sensors'])})")
+
+    policy = HavenPolicy(checkpoint=checkpoint)
+    steps, seconds = 0, 0.0
+    for map_seed in maps:
+        env = HavenNavEnv(EnvConfig())
+        obs, info = env.reset(options={"map_seed": map_seed, "episode_seed": episode_seed})
+        done = False
+        while not done:
+            start = time.perf_counter()
+            obs, _, terminated, truncated, info = env.step(policy.select(obs, info))
+            seconds += time.perf_counter() - start
+            steps += info["tau"]
+            done = terminated or truncated
+    per_step = seconds / steps
+    print(f"   baseline, 2D HavenNav with the same DTQN: {per_step * 1e3:.2f} ms per low-level step (mean, {steps} steps); "
+          f"bridge mean / 2D = {total.mean() / per_step:.1f}x")
+
+
+def mean(rows: list[dict], key: str) -> float:
+    values = [r[key] for r in rows if r[key] is not None and not (isinstance(r[key], float) and math.isnan(r[key]))]
+    return float(np.mean(values)) if values else math.nan
+
+
+def outcomes(maps: list[int], episode_seed: int, name: str, selector_cfg: BridgeConfig, robot: SimRobotConfig) -> None:
+    two_d, bridged = [], []
+    wall_per_step = []
+    print(f"\n2. Outcomes, selector {name!r}, episode seed {episode_seed}, motion {robot.motion!r}")
+    print("   map | 2D: success collision exposure(s) time(s) clearance(m) | bridged: the same | bridge drops")
+    for map_seed in maps:
+        selector = GoalSelector() if selector_cfg.selector == "goal" else make_selector(selector_cfg)
+        planar = run_episode(selector, True, EnvConfig(), map_seed, episode_seed)
+        start = time.perf_counter()
+        result, stats = run_bridged_episode(selector_cfg, dataclasses.replace(robot, map_seed=map_seed, episode_seed=episode_seed))
+        wall_per_step.append((time.perf_counter() - start) / max(result["steps"], 1))
+        two_d.append(planar)
+        bridged.append(result)
+        drops = sum(v for k, v in stats.items() if k.startswith("dropped") or k in ("sync_timeouts", "perception_errors"))
+
+        def row(m: dict) -> str:
+            ttg = "  -  " if m["time_to_goal"] is None or math.isnan(m["time_to_goal"]) else f"{m['time_to_goal']:5.1f}"
+            return f"{m['success']:.0f} {m['collision']:.0f} {m['exposure']:6.2f} {ttg} {m['min_clearance']:5.2f}"
+
+        print(f"   {map_seed:3d} | {row(planar)} | {row(result)} | {drops}")
+    print("   mean    " + "  ".join(f"{k} 2D {mean(two_d, k):.3f} / bridged {mean(bridged, k):.3f}" for k in METRICS[:3]))
+    print("           " + "  ".join(f"{k} 2D {mean(two_d, k):.3f} / bridged {mean(bridged, k):.3f}" for k in METRICS[3:]))
+    exposure_2d = mean(two_d, "exposure")
+    ratio = mean(bridged, "exposure") / exposure_2d if exposure_2d > 0 else math.nan
+    ttg_2d = mean(two_d, "time_to_goal")
+    print(f"   bridged / 2D: exposure {ratio:.2f}x, time to goal {mean(bridged, 'time_to_goal') / ttg_2d:.2f}x; "
+          f"lockstep over Zenoh: {np.mean(wall_per_step) * 1e3:.1f} ms wall per control period (robot + bridge, 2 cores shared)")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--maps", type=int, default=5, help="evaluation maps to run")
+    parser.add_argument("--map-start", type=int, default=0, help="first map seed")
+    parser.add_argument("--episode-seed", type=int, default=0)
+    parser.add_argument("--checkpoint", default="", help="trained weights (learner checkpoint); default: fresh DTQN")
+    parser.add_argument("--motion", default="speed-loop", choices=("speed-loop", "smoothed"), help="simulated robot motion")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    maps = list(range(args.map_start, args.map_start + args.maps))
+    robot = SimRobotConfig(motion=args.motion)
+    with tempfile.TemporaryDirectory() as tmp:
+        checkpoint = args.checkpoint or fresh_checkpoint(tmp)
+        loop_time(maps, args.episode_seed, checkpoint, robot)
+        outcomes(maps, args.episode_seed, "goal", BridgeConfig(selector="goal", progress_seconds=0.0), robot)
+        if args.checkpoint:
+            dtqn = BridgeConfig(selector="dtqn", checkpoint=args.checkpoint, progress_seconds=0.0)
+            outcomes(maps, args.episode_seed, "dtqn", dtqn, robot)
+
+
+if __name__ == "__main__":
+    main()
