@@ -461,7 +461,7 @@ def parse_method_options(cfg: EvalConfig) -> dict[str, dict[str, Any]]:
 
 def _method_env(policy: Any, env: EnvConfig) -> EnvConfig:
     """The env a subgoal policy needs: its network's history length k (e.g. 1 for the memory-less ablation)."""
-    k = getattr(getattr(getattr(policy, "model", None), "cfg", None), "history", None)
+    k = getattr(policy, "history", None)
     if isinstance(k, int) and k != env.candidates.history:
         return dataclasses.replace(env, candidates=dataclasses.replace(env.candidates, history=k))
     return env

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +22,9 @@ def run_episode(
 ) -> dict[str, float]:
     """One episode of `policy` (a LowLevelPolicy, or a SubgoalPolicy when `subgoal`); optionally a PNG."""
     if subgoal:
+        k = getattr(policy, "history", env_cfg.candidates.history)
+        if k != env_cfg.candidates.history:  # e.g. a k = 1 checkpoint: histories of the network's length
+            env_cfg = dataclasses.replace(env_cfg, candidates=dataclasses.replace(env_cfg.candidates, history=k))
         env = HavenNavEnv(env_cfg, tracker=getattr(policy, "tracker", None))
         obs, info = env.reset(options={"map_seed": map_seed, "episode_seed": episode_seed})
         policy.reset()

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+import types
 import typing
 from pathlib import Path
 from typing import Any, TypeVar
@@ -170,7 +171,8 @@ class ZenohConfig:
     mode: str = "peer"
     """Zenoh mode: 'peer' (default, embedded) or 'client' (through a router)."""
     connect: tuple[str, ...] = ()
-    """Extra endpoints to connect to (e.g. a router); empty = use --endpoint as the role implies."""
+    """Endpoints to connect to (e.g. a router): the learner connects to them in addition to listening on
+    --endpoint; actors connect to them instead of --endpoint. Empty = actors connect to --endpoint."""
     config_file: str = ""
     """A Zenoh JSON5 config file (router, TLS, auth; see deploy/); overrides the fields above when set."""
 
@@ -372,6 +374,11 @@ def _from_mapping(cls: type[T], data: dict[str, Any], where: str) -> T:
 
 def _coerce(value: Any, tp: Any, where: str) -> Any:
     origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):  # e.g. tuple[float, float] | None
+        if value is None:
+            return None
+        members = [a for a in typing.get_args(tp) if a is not type(None)]
+        return _coerce(value, members[0], where) if len(members) == 1 else value
     if origin is tuple:
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{where}: expected a list, got {value!r}")

@@ -128,7 +128,8 @@ def run(cfg: LearnerConfig, stop: threading.Event) -> Learner:
             actor = Actor(dataclasses.replace(cfg.actor, seed=cfg.seed + 1), 0, link, "serial-0")
         elif cfg.spawn_actors:
             spawned = SpawnedProcesses(run_dir, cfg)
-        log.info("learner up: run dir %s, %s", run_dir, "serial mode" if cfg.serial else f"listening on {cfg.zenoh.endpoint}")
+        where = "serial mode" if cfg.serial else (f"Zenoh config {cfg.zenoh.config_file}" if cfg.zenoh.config_file else f"listening on {cfg.zenoh.endpoint}")
+        log.info("learner up: run dir %s, %s", run_dir, where)
         last_progress = last_ckpt = time.monotonic()
         while not stop.is_set():
             if actor is not None:

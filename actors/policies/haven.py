@@ -24,6 +24,11 @@ class HavenPolicy:
         self.model = model.eval()
         self.hysteresis = hysteresis
 
+    @property
+    def history(self) -> int:
+        """k of the network: the env must build histories of this length (1 for the memory-less ablation)."""
+        return self.model.cfg.history
+
     def reset(self) -> None:
         pass
 
