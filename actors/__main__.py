@@ -18,7 +18,10 @@ from actors.policies import is_subgoal_policy, make_policy
 from actors.rollout import run_episode
 from common.config import ActorConfig, ConfigError, parse_cli
 
-LEARNED = ("haven",)
+LEARNED = ("haven", "haven-k1", "lstm", "lstm-mpc", "encomp")
+"""Methods that need --checkpoint to run locally."""
+ONLINE = ("haven", "haven-k1", "lstm", "lstm-mpc")
+"""Learned methods that train through the actors (without --checkpoint); encomp trains offline (learner.cql)."""
 
 
 def run_local(cfg: ActorConfig) -> list[dict[str, float]]:
@@ -80,6 +83,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if cfg.policy in LEARNED and not cfg.checkpoint:
+        if cfg.policy not in ONLINE:
+            print(f"error: {cfg.policy} needs --checkpoint (train it with python -m learner.cql)", file=sys.stderr)
+            return 2
         from actors.actor import run_actors
 
         return run_actors(cfg)

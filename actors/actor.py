@@ -22,7 +22,8 @@ import numpy as np
 import torch
 
 from actors.adder import SMDPAdder
-from actors.env import HavenNavEnv
+from actors.heading_env import make_env
+from actors.policies import is_subgoal_policy, make_policy
 from actors.variable_client import VariableClient
 from common.config import ActorConfig, EnvConfig
 from actors.policies.haven import HavenPolicy
@@ -52,7 +53,8 @@ def default_actor_id(index: int, base: str = "") -> str:
 
 
 def episode_summary(
-    actor_id: str, episode: int, map_seed: int, episode_seed: int, version: int, epsilon: float, m: dict[str, float]
+    actor_id: str, episode: int, map_seed: int, episode_seed: int, version: int, epsilon: float, m: dict[str, float],
+    policy: str = "haven",
 ) -> dict:
     """The wire's episode summary (SPEC section 4) from HavenNavEnv's episode metrics."""
     success = bool(m["success"])
@@ -61,7 +63,7 @@ def episode_summary(
         "episode": episode,
         "map_seed": map_seed,
         "episode_seed": episode_seed,
-        "policy": "haven",
+        "policy": policy,
         "policy_version": version,
         "epsilon": epsilon,
         "success": success,
@@ -84,7 +86,7 @@ class Actor:
         self.actor_id = actor_id or default_actor_id(index, cfg.actor_id)
         self.incarnation = uuid.uuid4().hex[:12]
         self.rng = np.random.default_rng([cfg.seed, index, 0xAC7])
-        self.env = HavenNavEnv(training_env_config(cfg))
+        self.env = make_env(cfg.policy, training_env_config(cfg))
         self.k = cfg.env.candidates.history
         self.client = VariableClient(link, self.k)
         self.adder = SMDPAdder(cfg.publish_batch)
@@ -168,7 +170,8 @@ class Actor:
         world = self.env.world
         epsilon = self._epsilon_sum / max(self._decisions_in_episode, 1)
         summary = episode_summary(
-            self.actor_id, self.episodes, world.map_seed, world.episode_seed, max(self.client.version, 0), epsilon, m
+            self.actor_id, self.episodes, world.map_seed, world.episode_seed, max(self.client.version, 0), epsilon, m,
+            self.cfg.policy,
         )
         self.episodes += 1
         if self.link.learner_alive():
@@ -193,11 +196,12 @@ class Evaluator:
         if self.client.model is None or self.client.version == self._last_version:
             return []
         self._last_version = version = self.client.version
-        policy = HavenPolicy(model=self.client.model)
+        policy = make_policy(self.cfg.policy, model=self.client.model)
+        subgoal = is_subgoal_policy(self.cfg.policy)
         sent = []
         for map_seed in range(*self.cfg.eval_maps):
-            m = run_episode(policy, True, self.cfg.env, map_seed, 0)
-            summary = episode_summary(self.actor_id, self.rounds, map_seed, 0, version, 0.0, m)
+            m = run_episode(policy, subgoal, self.cfg.env, map_seed, 0)
+            summary = episode_summary(self.actor_id, self.rounds, map_seed, 0, version, 0.0, m, self.cfg.policy)
             self.link.put_episode(self.actor_id, encode_episode(summary))
             sent.append(summary)
         self.rounds += 1

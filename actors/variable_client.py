@@ -7,7 +7,10 @@ from __future__ import annotations
 
 import logging
 
-from common.model import DTQN, model_from_dict
+from torch import nn
+
+from common.lstm_model import build_model
+from common.model import model_from_dict
 from common.wire import WireError, decode_weights
 
 log = logging.getLogger(__name__)
@@ -17,7 +20,7 @@ class VariableClient:
     def __init__(self, link, history: int):
         self.link = link
         self.history = history
-        self.model: DTQN | None = None
+        self.model: nn.Module | None = None
         self.version = -1
         """Version of the weights in `model`; -1 until the first weights arrive."""
         self.refused = 0
@@ -33,7 +36,7 @@ class VariableClient:
             if cfg.history != self.history:
                 raise ValueError(f"weights are for k = {cfg.history}, this actor builds k = {self.history} histories")
             # Load into a fresh net: a failed load_state_dict can leave a net half-overwritten.
-            model = DTQN(cfg)
+            model = build_model(cfg)
             model.load_state_dict(state_dict)
             model.eval()
         except (WireError, ValueError, RuntimeError) as exc:

@@ -51,13 +51,9 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
 
 def load_dtqn(path: str | Path):
     """The online DTQN of a learner checkpoint, rebuilt from the hyperparameters it carries, in eval mode."""
-    from common.model import DTQN, model_from_dict
+    from common.lstm_model import load_q_network
 
-    state = load_checkpoint(path)
-    try:
-        cfg = model_from_dict(state["dqn"]["model"])
-        model = DTQN(cfg)
-        model.load_state_dict(state["dqn"]["online"])
-    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-        raise CheckpointError(f"{path} holds no usable DTQN: {exc}") from None
-    return model.eval()
+    model = load_q_network(path)
+    if model.cfg.arch != "dtqn":
+        raise CheckpointError(f"{path} holds a {model.cfg.arch!r} network, not a DTQN")
+    return model

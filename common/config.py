@@ -179,8 +179,11 @@ class ZenohConfig:
 
 @dataclasses.dataclass
 class ModelConfig:
-    """The DTQN (SPEC section 3). Stored with every weights message and checkpoint."""
+    """The Q-network (SPEC section 3). Stored with every weights message and checkpoint."""
 
+    arch: str = "dtqn"
+    """'dtqn' (HAVEN's transformer) or 'lstm' (the LSTM baselines: d_model = LSTM width, n_layers = stacked
+    LSTM layers, dim_feedforward = head width, n_heads unused); see common/lstm_model.py."""
     n_features: int = 16
     """Per-candidate feature size (the SPEC's 16-D schema)."""
     history: int = 3
@@ -259,7 +262,8 @@ class ActorConfig:
     anything else runs --episodes locally on evaluation maps and prints the metrics."""
 
     policy: str = "haven"
-    """Method: haven, pf-fov, vfh, dwa, greedy, mppi (see actors/policies)."""
+    """Method: haven, haven-k1, lstm, lstm-mpc, encomp, pf-fov, vfh, dwa, greedy, mppi (see actors/policies).
+    Training actors build the env this method trains in (actors.heading_env.make_env)."""
     checkpoint: str = ""
     """Trained weights (a learner checkpoint or weights file) for a learned policy; empty = train."""
     episodes: int = 10

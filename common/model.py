@@ -64,6 +64,8 @@ shared-prefix packing cost more than the tokens they save, so the sequences run 
 
 MODEL_ARCH = "dtqn-prenorm-v1"
 """Architecture tag carried by ``model_to_dict``; bumped whenever the parameter layout changes."""
+ARCH_TAGS: dict[str, str] = {"dtqn": MODEL_ARCH, "lstm": "lstm-v1"}
+"""``ModelConfig.arch`` -> the versioned tag a model description carries (the LSTM: common/lstm_model.py)."""
 
 
 class _Block(nn.Module):
@@ -122,6 +124,8 @@ class DTQN(nn.Module):
         super().__init__()
         self.cfg = cfg = cfg if cfg is not None else ModelConfig()
         _validate_config(cfg)
+        if cfg.arch != "dtqn":
+            raise ValueError(f"DTQN needs ModelConfig.arch 'dtqn', got {cfg.arch!r} (common.lstm_model.build_model builds any arch)")
         if len(feature_offsets) != cfg.n_features or len(feature_scales) != cfg.n_features:
             raise ValueError(f"feature offsets and scales need {cfg.n_features} entries each")
         if not all(math.isfinite(s) and s > 0 for s in feature_scales):
@@ -328,7 +332,8 @@ def td_error_for_priorities(
 
 def model_to_dict(cfg: ModelConfig) -> dict[str, Any]:
     """The hyperparameters a weights message or checkpoint carries, so a receiver rebuilds the same net."""
-    return {"arch": MODEL_ARCH, **dataclasses.asdict(cfg)}
+    _validate_config(cfg)
+    return {**dataclasses.asdict(cfg), "arch": ARCH_TAGS[cfg.arch]}
 
 
 def model_from_dict(d: Mapping[str, Any], expect: ModelConfig | None = None) -> ModelConfig:
@@ -339,9 +344,10 @@ def model_from_dict(d: Mapping[str, Any], expect: ModelConfig | None = None) -> 
     """
     if not isinstance(d, Mapping):
         raise ValueError(f"model description must be a map, got {type(d).__name__}")
-    if d.get("arch") != MODEL_ARCH:
-        raise ValueError(f"model architecture {d.get('arch')!r} is not this code's {MODEL_ARCH!r}")
-    given = {key: value for key, value in d.items() if key != "arch"}
+    arch_of_tag = {tag: arch for arch, tag in ARCH_TAGS.items()}
+    if d.get("arch") not in arch_of_tag:
+        raise ValueError(f"model architecture {d.get('arch')!r} is none of this code's {sorted(arch_of_tag)}")
+    given = {**d, "arch": arch_of_tag[d["arch"]]}
     defaults = dataclasses.asdict(ModelConfig())
     missing, unknown = sorted(set(defaults) - set(given)), sorted(set(given) - set(defaults))
     if missing or unknown:
@@ -367,9 +373,11 @@ def model_from_dict(d: Mapping[str, Any], expect: ModelConfig | None = None) -> 
 
 
 def _validate_config(cfg: ModelConfig) -> None:
+    if cfg.arch not in ARCH_TAGS:
+        raise ValueError(f"unknown ModelConfig.arch {cfg.arch!r}; known: {', '.join(ARCH_TAGS)}")
     if min(cfg.n_features, cfg.history, cfg.d_model, cfg.n_layers, cfg.n_heads, cfg.dim_feedforward) < 1:
         raise ValueError(f"model sizes must be positive: {cfg}")
-    if cfg.d_model % cfg.n_heads:
+    if cfg.arch == "dtqn" and cfg.d_model % cfg.n_heads:
         raise ValueError(f"d_model ({cfg.d_model}) must be divisible by n_heads ({cfg.n_heads})")
     if not 0.0 <= cfg.dropout < 1.0:
         raise ValueError(f"dropout must be in [0, 1), got {cfg.dropout}")

@@ -19,7 +19,8 @@ import torch
 
 from common.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from common.config import LearnerConfig, to_dict
-from common.model import DTQN, model_to_dict
+from common.lstm_model import LSTM_METHODS, build_model
+from common.model import model_to_dict
 from common.wire import REASONS, WireError, decode_episode, decode_transitions, encode_stats, encode_weights, item_shapes
 from learner.dqn import DoubleDQN
 from learner.replay import PrioritizedReplay, ReplayFileError, SamplesPerInsertLimiter
@@ -39,8 +40,13 @@ class Learner:
             raise ValueError(
                 f"model.history ({cfg.model.history}) must equal actor.env.candidates.history ({cfg.actor.env.candidates.history})"
             )
+        if (cfg.actor.policy in LSTM_METHODS) != (cfg.model.arch == "lstm"):
+            raise ValueError(
+                f"actor.policy {cfg.actor.policy!r} trains {'an lstm' if cfg.actor.policy in LSTM_METHODS else 'a dtqn'} "
+                f"network, but model.arch is {cfg.model.arch!r}"
+            )
         torch.manual_seed(cfg.seed)
-        self.dqn = DoubleDQN(DTQN(cfg.model), cfg.dqn)
+        self.dqn = DoubleDQN(build_model(cfg.model), cfg.dqn)
         self.k = cfg.model.history
         self.C = cfg.actor.env.candidates.max_candidates
         shapes = item_shapes(n_candidates=self.C, history=self.k, n_features=cfg.model.n_features)

@@ -251,6 +251,10 @@ def test_dwa_admissible_velocities_exclude_hitting_a_wall_at_distance_d():
     gap = clearance(positions) - 0.3
     assert (gap[0] < 0).any() and (gap[1] < 0).any()  # both straight arcs reach the wall within the horizon
     np.testing.assert_array_equal(admissible(gap, speeds, dyn), [False, True, True])
+    # Already inside the safety margin: arcs that do not go deeper stay admissible, so the agent can leave.
+    inside = np.full((2, 8), -0.02)
+    inside[0, 1:] = -0.04  # the first arc digs in at once
+    np.testing.assert_array_equal(admissible(inside, np.array([0.5, 0.5]), dyn, current=-0.02), [False, True])
     # Away from the wall everything is admissible.
     far_gap = clearance(positions - np.array([5.0, 0.0])) - 0.3
     assert admissible(far_gap, speeds, dyn).all()

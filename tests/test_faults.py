@@ -198,7 +198,10 @@ class StatsTap(Tap):
 
 @contextlib.contextmanager
 def learner_over_zenoh(cfg: LearnerConfig, run_dir: Path, *, record: bool = False) -> Iterator[Learner]:
-    """A Learner in this process behind a real ZenohLearnerLink (listening), with weights v1 published."""
+    """A Learner in this process behind a real ZenohLearnerLink (listening), with weights v1 published; torch
+    limited to cfg.torch_threads meanwhile, as `python -m learner` does (the actors need the other core)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(cfg.torch_threads)
     session = open_session(cfg.zenoh, "learner")
     link = ZenohLearnerLink(session, Keys(cfg.zenoh.namespace))
     recorder = McapRecorder(run_dir / "log", flush_interval=0.5) if record else None
@@ -211,6 +214,12 @@ def learner_over_zenoh(cfg: LearnerConfig, run_dir: Path, *, record: bool = Fals
             recorder.close()
         link.close()
         session.close()
+        torch.set_num_threads(threads)
+
+
+def learner_step(learner: Learner) -> int:
+    """One short turn of the learner loop (ingest, then at most one update), so waits notice changes soon."""
+    return learner.ingest() + learner.train(max_updates=1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -263,16 +272,16 @@ def test_frozen_or_killed_actor_is_noticed_training_goes_on_and_its_restart_is_a
         processes.start("victim", actor_command(zcfg, "victim"))
         processes.start("steady", actor_command(zcfg, "steady"))
         wait_until(lambda: {"victim-0", "steady-0"} <= learner.incarnations.keys() and learner.dqn.updates > 0,
-                   "both actors' transitions and the first updates", step=learner.step, processes=processes)
+                   "both actors' transitions and the first updates", step=lambda: learner_step(learner), processes=processes)
         first_incarnation = learner.incarnations["victim-0"]
 
         # Frozen: the TCP link stays open, so only the liveliness lease reveals it.
         processes.signal("victim", signal.SIGSTOP)
         frozen_noticed = wait_until(lambda: "victim-0" not in learner.alive, "the frozen actor to leave",
-                                    step=learner.step, processes=processes)
+                                    step=lambda: learner_step(learner), processes=processes)
         updates = learner.dqn.updates
         wait_until(lambda: learner.dqn.updates >= updates + 5, "updates with the frozen actor gone",
-                   step=learner.step, processes=processes)
+                   step=lambda: learner_step(learner), processes=processes)
         processes.signal("victim", signal.SIGCONT)
         resumed_at = time.time_ns()
 
@@ -281,22 +290,23 @@ def test_frozen_or_killed_actor_is_noticed_training_goes_on_and_its_restart_is_a
             return any(b.actor == "victim-0" and b.log_time > resumed_at for b in logged_batches(log_dir))
 
         wait_until(lambda: "victim-0" in learner.alive and victim_sent_again(), "the thawed actor's transitions",
-                   step=learner.step, processes=processes, interval=1.0)
+                   step=lambda: learner_step(learner), processes=processes, interval=1.0)
 
         # Killed: the kernel closes its socket, so the leave shows well before the lease.
         processes.signal("victim", signal.SIGKILL)
         killed_noticed = wait_until(lambda: "victim-0" not in learner.alive, "the killed actor to leave",
-                                    step=learner.step, processes=processes)
+                                    step=lambda: learner_step(learner), processes=processes)
         killed_at, updates = time.time_ns(), learner.dqn.updates
         wait_until(lambda: learner.dqn.updates >= updates + 5, "updates after the kill",
-                   step=learner.step, processes=processes)
+                   step=lambda: learner_step(learner), processes=processes)
         restarted_at = time.time_ns()
         processes.start("victim-restarted", actor_command(zcfg, "victim"))
         wait_until(lambda: learner.incarnations["victim-0"] != first_incarnation and "victim-0" in learner.alive,
-                   "the restarted actor's new incarnation", step=learner.step, processes=processes)
+                   "the restarted actor's new incarnation", step=lambda: learner_step(learner), processes=processes)
         learner.ingest()
 
         assert sum(learner.dropped.values()) == 0 and learner.link.dropped == 0
+        learner.recorder.flush()
         batches = logged_batches(log_dir)
         victim = [b for b in batches if b.actor == "victim-0"]
         incarnations = list(dict.fromkeys(b.incarnation for b in victim))
@@ -321,7 +331,7 @@ def test_a_frozen_actor_does_not_hold_up_the_weights_broadcast(tmp_path: Path, p
     zcfg = loopback("frozen")
     with learner_over_zenoh(small_config(tmp_path, zenoh=zcfg), tmp_path) as learner:
         processes.start("frozen", actor_command(zcfg, "frozen"))
-        wait_until(lambda: "frozen-0" in learner.incarnations, "the actor's transitions", step=learner.step,
+        wait_until(lambda: "frozen-0" in learner.incarnations, "the actor's transitions", step=lambda: learner_step(learner),
                    processes=processes)
         learner.link.actor_events()
         processes.signal("frozen", signal.SIGSTOP)
@@ -401,7 +411,7 @@ def test_actor_without_a_learner_buffers_a_bounded_amount_and_delivers_the_newes
             return False
 
         reconnect = wait_until(link.learner_alive, "the actor to see the learner", step=actor.step)
-        wait_until(lambda: take() or (actor.published and not actor.outbox and len(received) == actor.seq),
+        wait_until(lambda: take() or (actor.published and not actor.outbox and len(received) == actor.seq - dropped_batches),
                    "the buffered batches", step=actor.step)
         assert received == list(range(dropped_batches, actor.seq)), "the newest kept, in order, none lost"
         assert actor.published == len(received) * cfg.publish_batch
@@ -687,7 +697,8 @@ def test_mcap_log_of_a_killed_learner_reads_to_its_last_chunk_and_recovers(crash
 def test_mcap_log_of_a_terminated_learner_is_finalized(crash: CrashRun) -> None:
     assert crash.resumed_logs
     report = ReadReport()
-    assert any(r.kind == "transitions" for r in iter_log(crash.resumed_logs, report=report))
+    records = list(iter_log(crash.resumed_logs, report=report))
+    assert any(r.kind == "transitions" for r in records)
     assert report.clean and report.finalized == crash.resumed_logs
     info = subprocess.run([sys.executable, "-m", "learner.log", "info", *map(str, crash.resumed_logs)],
                           cwd=REPO, capture_output=True, text=True, timeout=DEADLINE_S)

@@ -15,9 +15,13 @@ LOW_LEVEL = {
     "dwa": "actors.policies.dwa:DWAPolicy",
     "greedy": "actors.policies.greedy:GreedyPolicy",
     "mppi": "actors.policies.mppi:MPPIPolicy",
+    "lstm": "actors.policies.lstm:LSTMPolicy",
+    "encomp": "actors.policies.encomp:EnCoMPPolicy",
 }
 SUBGOAL = {
     "haven": "actors.policies.haven:HavenPolicy",
+    "haven-k1": "actors.policies.haven:HavenPolicy",
+    "lstm-mpc": "actors.policies.lstm_mpc:LSTMMPCPolicy",
 }
 METHODS = tuple(LOW_LEVEL) + tuple(SUBGOAL)
 

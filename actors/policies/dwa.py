@@ -65,12 +65,15 @@ def arc_rollouts(
     return positions, headings
 
 
-def admissible(surface_clearance: np.ndarray, speeds: np.ndarray, dynamics: Dynamics) -> np.ndarray:
-    """(S,) bool: the arc's free length (up to the last point before the first with clearance < 0) covers the
-    braking distance of its speed. surface_clearance (S, T): gap between the agent's disc and the nearest
-    obstacle or wall at each rollout point."""
+def admissible(
+    surface_clearance: np.ndarray, speeds: np.ndarray, dynamics: Dynamics, current: float = 0.0
+) -> np.ndarray:
+    """(S,) bool: the arc's free length (up to the last point before the first collision) covers the braking
+    distance of its speed. surface_clearance (S, T): gap between the agent's disc and the nearest obstacle or
+    wall at each rollout point. A point collides below zero gap, or, when the agent already starts inside
+    the margin (`current` < 0), only deeper than it is now, so that arcs leaving the margin stay admissible."""
     S, T = surface_clearance.shape
-    hits = surface_clearance < 0
+    hits = surface_clearance < min(0.0, current)
     first = np.where(hits.any(axis=1), np.argmax(hits, axis=1), T)
     free = np.where(first < T, speeds * dynamics.dt * first, np.inf)
     return dynamics.braking_distance(speeds) <= free + 1e-9
@@ -165,7 +168,9 @@ class DWAPolicy:
         speeds, turns = dynamic_window(velocity, heading, dyn, self.n_speeds, self.n_turns, self.max_turn_rate)
         positions, headings = arc_rollouts(position, velocity, heading, speeds, turns, dyn.dt, self.steps)
         gap = self.clearance(positions, position, self.reach) - self.radius
-        ok = admissible(gap, speeds, dyn)
+        # The next position is already fixed by the current velocity; no arc can do better than it.
+        now = float(self.clearance((np.asarray(position) + dyn.dt * np.asarray(velocity))[None])[0]) - self.radius
+        ok = admissible(gap, speeds, dyn, now)
         if not ok.any():
             return np.zeros(2)
         speeds, turns, positions, headings, gap = speeds[ok], turns[ok], positions[ok], headings[ok], gap[ok]
