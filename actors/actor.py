@@ -190,6 +190,18 @@ class Evaluator:
         self.rounds = 0
         self._last_version = -1
 
+    def run_baseline(self) -> list[dict]:
+        """pf-fov on the same validation maps once, so the learning curve has its reference line."""
+        policy = make_policy("pf-fov", cfg=self.cfg.env.controller)
+        sent = []
+        for map_seed in range(*self.cfg.eval_maps):
+            m = run_episode(policy, False, self.cfg.env, map_seed, 0)
+            m = {**m, "return": 0.0, "decisions": 0.0}
+            summary = episode_summary(self.actor_id, 0, map_seed, 0, 0, 0.0, m, "pf-fov")
+            self.link.put_episode(self.actor_id, encode_episode(summary))
+            sent.append(summary)
+        return sent
+
     def run_round(self) -> list[dict]:
         """One round over eval_maps if new weights arrived since the last round; the summaries sent."""
         self.client.poll()
@@ -225,6 +237,9 @@ def _actor_process(cfg: ActorConfig, index: int) -> None:
         if cfg.evaluator:
             evaluator = Evaluator(cfg, link, actor_id)
             link.fetch_latest()
+            while not (stop.is_set() or link.learner_alive()):
+                stop.wait(0.5)
+            evaluator.run_baseline()
             while not stop.is_set():
                 if evaluator.run_round():
                     log.info("evaluator %s: round %d done with weights v%d", actor_id, evaluator.rounds, evaluator.client.version)

@@ -301,7 +301,7 @@ class ActorConfig:
     evaluator: bool = False
     """Training: instead of exploring, run greedy episodes on eval_maps with the newest weights every
     eval_minutes and publish them (epsilon 0), the learner's periodic held-out evaluation."""
-    eval_maps: tuple[int, int] = (100, 120)
+    eval_maps: tuple[int, int] = (100, 150)
     """Validation map seeds [start, stop): never used for training nor by the final protocol (0..99)."""
     eval_minutes: float = 3.0
     """Evaluator: minutes between evaluation rounds."""

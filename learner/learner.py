@@ -27,6 +27,8 @@ from learner.replay import PrioritizedReplay, ReplayFileError, SamplesPerInsertL
 
 log = logging.getLogger("learner")
 RECENT_EPISODES = 100
+BASELINE_POLICY = "pf-fov"
+"""The evaluator's reference method on the validation maps (what the learning curve is compared with)."""
 
 
 class Learner:
@@ -64,6 +66,7 @@ class Learner:
         self.lag = collections.deque(maxlen=1000)
         self.eval_rounds: dict[tuple[str, int], list[dict[str, Any]]] = {}
         self.last_eval: dict[str, float] = {}
+        self.baseline: dict[str, float] = {}
         self.last_result = None
         self.started = time.monotonic()
         self.elapsed_before = 0.0  # wall time of earlier runs of a resumed training
@@ -133,7 +136,7 @@ class Learner:
             self.recorder.write_episode({**summary, "time_to_goal": math.nan if ttg is None else ttg})
         lo, hi = self.cfg.actor.eval_maps
         if summary["epsilon"] == 0.0 and lo <= summary["map_seed"] < hi:
-            key = (summary["actor"], summary["policy_version"])
+            key = (summary["actor"], summary["policy"], summary["policy_version"])
             self.eval_rounds.setdefault(key, []).append(summary)
             if len(self.eval_rounds[key]) >= hi - lo:
                 self._on_eval(self.eval_rounds.pop(key))
@@ -142,20 +145,28 @@ class Learner:
         self.recent.append(summary)
 
     def _on_eval(self, episodes: list[dict[str, Any]]) -> None:
-        self.last_eval = {
-            "eval/success": float(np.mean([e["success"] for e in episodes])),
-            "eval/exposure": float(np.mean([e["exposure"] for e in episodes])),
-            "eval/collision": float(np.mean([e["collision"] for e in episodes])),
-            "eval/path_length": float(np.mean([e["path_length"] for e in episodes])),
-            "eval/policy_version": float(episodes[0]["policy_version"]),
+        """A complete evaluation round: the trained policy's as eval/*, the evaluator's pf-fov reference
+        round (same maps, same seeds) as baseline/*."""
+        policy = episodes[0]["policy"]
+        prefix = "baseline" if policy == BASELINE_POLICY else "eval"
+        result = {
+            f"{prefix}/success": float(np.mean([e["success"] for e in episodes])),
+            f"{prefix}/exposure": float(np.mean([e["exposure"] for e in episodes])),
+            f"{prefix}/collision": float(np.mean([e["collision"] for e in episodes])),
+            f"{prefix}/path_length": float(np.mean([e["path_length"] for e in episodes])),
         }
+        if prefix == "eval":
+            result["eval/policy_version"] = float(episodes[0]["policy_version"])
+            self.last_eval = result
+        else:
+            self.baseline = result
         log.info(
-            "eval v%d on %d validation maps: success %.2f exposure %.2f s collision %.2f",
-            episodes[0]["policy_version"], len(episodes), self.last_eval["eval/success"],
-            self.last_eval["eval/exposure"], self.last_eval["eval/collision"],
+            "%s v%d on %d validation maps: success %.2f exposure %.2f s collision %.2f",
+            policy, episodes[0]["policy_version"], len(episodes), result[f"{prefix}/success"],
+            result[f"{prefix}/exposure"], result[f"{prefix}/collision"],
         )  # fmt: skip
         if self.metrics is not None:
-            self.metrics.scalars(self.last_eval, self.dqn.updates, self.wall_minutes())
+            self.metrics.scalars(result, self.dqn.updates, self.wall_minutes())
 
     # -- learning ------------------------------------------------------------------------------------------
     def train(self, max_updates: int = 8) -> int:

@@ -50,8 +50,9 @@ def read_metrics(run_dir: str | Path) -> dict[str, list[tuple[float, int, float]
     return out
 
 
-def plot_learning_curve(run_dir: str | Path, out: str | Path | None = None, baseline: dict[str, float] | None = None) -> Path:
-    """Greedy validation success and exposure vs wall-clock minutes (training success dotted) as a PNG."""
+def plot_learning_curve(run_dir: str | Path, out: str | Path | None = None) -> Path:
+    """Greedy validation success and exposure vs wall-clock minutes (training dotted, pf-fov on the same
+    validation maps dashed) as a PNG."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -66,9 +67,9 @@ def plot_learning_curve(run_dir: str | Path, out: str | Path | None = None, base
         if name in m:
             t, _, v = zip(*m[name], strict=True)
             ax.plot(t, v, style, label=name)
-    if baseline:
-        ax1.axhline(baseline["success"], color="gray", ls="--", label="pf-fov success")
-        ax2.axhline(baseline["exposure"], color="gray", ls="--", label="pf-fov exposure")
+    for name, ax in (("baseline/success", ax1), ("baseline/exposure", ax2)):
+        if name in m:
+            ax.axhline(m[name][-1][2], color="gray", ls="--", label=f"pf-fov {name.split('/')[1]}")
     ax1.set(xlabel="wall-clock minutes", ylabel="success rate", ylim=(0, 1.05))
     ax2.set(xlabel="wall-clock minutes", ylabel="exposure (s)")
     for ax in (ax1, ax2):

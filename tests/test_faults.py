@@ -369,7 +369,7 @@ def test_actor_children_exit_when_their_launcher_is_killed(tmp_path: Path, proce
         assert len(children) == 1
         processes.signal("launcher", signal.SIGKILL)
         wait_until(lambda: not Path(f"/proc/{children[0]}").exists() and "family-1" not in alive,
-                   "the child actor to exit", step=track, timeout=15.0)
+                   "the child actor to exit", step=track, timeout=8.0)
     finally:
         link.close()
         session.close()
@@ -672,11 +672,13 @@ def test_the_actor_that_kept_running_reconnects_and_acts_with_the_new_weights(cr
     assert {b.incarnation for b in before} == {b.incarnation for b in after}, "the same actor process, never restarted"
     assert min(b.seq for b in after) > max(b.seq for b in before)
     assert any(b.policy_version > version for b in after), "it acted with the resumed learner's weights"
+    assert missing_seqs([b.seq for b in after]) == 0, "what it buffered while alone arrived whole, in order"
     assert crash.actor_code == 0
-    seqs = [b.seq for b in after]
-    figure(f"actor across the learner crash: same incarnation; batch seqs {max(b.seq for b in before)} (last logged by "
-           f"the killed learner) -> {min(seqs)} (first of the resumed one); {missing_seqs(seqs)} batches missing "
-           f"within the resumed learner's log")
+    # Every batch 0 .. last was made by the actor; the final checkpoint counts those that reached replay.
+    produced = (max(b.seq for b in after) + 1) * int(ACTOR_FLAGS[1])
+    accepted = load_checkpoint(crash.run_dir / "checkpoint.pt")["counters"]["accepted"]
+    figure(f"actor across the learner crash: same incarnation, reconnected by itself; {produced - accepted} of "
+           f"{produced} transitions it produced never reached a surviving replay")
 
 
 def test_mcap_log_of_a_killed_learner_reads_to_its_last_chunk_and_recovers(crash: CrashRun, tmp_path: Path) -> None:

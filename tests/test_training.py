@@ -133,6 +133,11 @@ def test_evaluator_runs_greedy_rounds_only_for_new_weights(tmp_path):
     learner.ingest()
     assert learner.last_eval["eval/policy_version"] == 1.0
     assert learner.episodes == 0  # evaluation episodes do not count as training episodes
+    baseline = evaluator.run_baseline()
+    assert [s["policy"] for s in baseline] == ["pf-fov", "pf-fov"]
+    learner.ingest()
+    assert learner.baseline["baseline/success"] == np.mean([s["success"] for s in baseline])
+    assert learner.last_eval["eval/policy_version"] == 1.0  # the baseline round does not overwrite eval/*
 
 
 def test_epsilon_schedules():
