@@ -30,6 +30,18 @@ FEATURE_BOUND = 50.0
 REWARD_TERMS = ("progress", "goal_progress", "exposed", "collision", "time", "subgoal", "goal", "timeout")
 
 
+def episode_seeds(rng: np.random.Generator, map_seeds: Sequence[int] | None, options: dict[str, Any] | None) -> tuple[int, int]:
+    """(map seed, episode seed) from reset options, else drawn from `map_seeds` (or any 31-bit seed)."""
+    options = options or {}
+    if "map_seed" in options:
+        map_seed = int(options["map_seed"])
+    elif map_seeds:
+        map_seed = int(rng.choice(map_seeds))
+    else:
+        map_seed = int(rng.integers(2**31))
+    return map_seed, int(options.get("episode_seed", rng.integers(2**31)))
+
+
 class HavenNavEnv(gym.Env):
     """Subgoal selection in the HAVEN world.
 
@@ -68,14 +80,7 @@ class HavenNavEnv(gym.Env):
     # -- gym API -------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        options = options or {}
-        if "map_seed" in options:
-            map_seed = int(options["map_seed"])
-        elif self.map_seeds:
-            map_seed = int(self.np_random.choice(self.map_seeds))
-        else:
-            map_seed = int(self.np_random.integers(2**31))
-        episode_seed = int(options.get("episode_seed", self.np_random.integers(2**31)))
+        map_seed, episode_seed = episode_seeds(self.np_random, self.map_seeds, options)
         wc = self.config.world
         self.world = World(wc, map_seed, episode_seed)
         self.controller = PotentialFieldController(self.config.controller, wc.v_max, wc.agent_radius, wc.bounds)

@@ -44,7 +44,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from actors.env import FEATURE_BOUND, REWARD_TERMS, HavenNavEnv
+from actors.env import FEATURE_BOUND, REWARD_TERMS, HavenNavEnv, episode_seeds
 from actors.world import World
 from common.config import EnvConfig
 from common.features import N_FEATURES, NO_ENEMY_DISTANCE, History
@@ -206,14 +206,7 @@ class HeadingNavEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        options = options or {}
-        if "map_seed" in options:
-            map_seed = int(options["map_seed"])
-        elif self.map_seeds:
-            map_seed = int(self.np_random.choice(self.map_seeds))
-        else:
-            map_seed = int(self.np_random.integers(2**31))
-        episode_seed = int(options.get("episode_seed", self.np_random.integers(2**31)))
+        map_seed, episode_seed = episode_seeds(self.np_random, self.map_seeds, options)
         self.world = World(self.config.world, map_seed, episode_seed)
         self.observer.reset()
         self.episode_return = 0.0

@@ -42,7 +42,7 @@ from torch import nn
 
 from common.checkpoint import CheckpointError, load_checkpoint
 from common.config import ModelConfig
-from common.model import DEFAULT_FEATURE_OFFSETS, DEFAULT_FEATURE_SCALES, DTQN, model_from_dict
+from common.model import DEFAULT_FEATURE_OFFSETS, DEFAULT_FEATURE_SCALES, DTQN, check_obs_shapes, model_from_dict
 
 ARCHS = ("dtqn", "lstm")
 """Values of ``ModelConfig.arch``."""
@@ -120,15 +120,7 @@ class LSTMQNetwork(nn.Module):
 
         Raises ValueError on wrong shapes or a pad mask that is not front padding ending in a real step.
         """
-        if obs.dim() != 4:
-            raise ValueError(f"obs must be (B, C, k, F), got shape {tuple(obs.shape)}")
-        b, c, k, f = obs.shape
-        if k != self.cfg.history or f != self.cfg.n_features:
-            raise ValueError(
-                f"obs has k={k}, F={f} but the model was built for k={self.cfg.history}, F={self.cfg.n_features}"
-            )
-        if tuple(pad_mask.shape) != (b, k):
-            raise ValueError(f"pad_mask must be (B, k) = ({b}, {k}), got {tuple(pad_mask.shape)}")
+        b, c, k, f = check_obs_shapes(self.cfg, obs, pad_mask)
         real = pad_mask.to(torch.bool)
         length = real.sum(-1)  # (B,)
         first_real = (k - length)[:, None]

@@ -155,7 +155,7 @@ class DTQN(nn.Module):
         return self._run(obs, pad_mask, all_positions=True)
 
     def _run(self, obs: torch.Tensor, pad_mask: torch.Tensor, all_positions: bool) -> torch.Tensor:
-        b, c, k, f = self._check_shapes(obs, pad_mask)
+        b, c, k, f = check_obs_shapes(self.cfg, obs, pad_mask)
         obs = obs.to(torch.float32)
         real = pad_mask.to(torch.bool)
         # allowed[b, j, i]: position j may attend to position i (causal, real keys, and always itself).
@@ -187,17 +187,18 @@ class DTQN(nn.Module):
             return torch.cat([y[:, None, : k - 1].expand(b, c, k - 1), y[:, k - 1 :, None]], dim=2)
         return y.view(b, c, k)
 
-    def _check_shapes(self, obs: torch.Tensor, pad_mask: torch.Tensor) -> tuple[int, int, int, int]:
-        if obs.dim() != 4:
-            raise ValueError(f"obs must be (B, C, k, F), got shape {tuple(obs.shape)}")
-        b, c, k, f = obs.shape
-        if k != self.cfg.history or f != self.cfg.n_features:
-            raise ValueError(
-                f"obs has k={k}, F={f} but the model was built for k={self.cfg.history}, F={self.cfg.n_features}"
-            )
-        if tuple(pad_mask.shape) != (b, k):
-            raise ValueError(f"pad_mask must be (B, k) = ({b}, {k}), got {tuple(pad_mask.shape)}")
-        return b, c, k, f
+
+
+def check_obs_shapes(cfg: ModelConfig, obs: torch.Tensor, pad_mask: torch.Tensor) -> tuple[int, int, int, int]:
+    """(B, C, k, F) of an observation batch, or ValueError if it does not fit a Q-network built from cfg."""
+    if obs.dim() != 4:
+        raise ValueError(f"obs must be (B, C, k, F), got shape {tuple(obs.shape)}")
+    b, c, k, f = obs.shape
+    if k != cfg.history or f != cfg.n_features:
+        raise ValueError(f"obs has k={k}, F={f} but the model was built for k={cfg.history}, F={cfg.n_features}")
+    if tuple(pad_mask.shape) != (b, k):
+        raise ValueError(f"pad_mask must be (B, k) = ({b}, {k}), got {tuple(pad_mask.shape)}")
+    return b, c, k, f
 
 
 def masked_argmax(q: torch.Tensor | np.ndarray, mask: torch.Tensor | np.ndarray) -> torch.Tensor:

@@ -18,8 +18,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
-import os
-import tempfile
 import threading
 import zipfile
 from collections.abc import Callable, Mapping
@@ -29,6 +27,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from common.config import ReplayConfig
+from common.files import atomic_write
 
 FieldSpec = Mapping[str, tuple[tuple[int, ...], Any]]
 """Per-item schema: field name -> (shape of one item, dtype or anything ``np.dtype`` accepts)."""
@@ -396,16 +395,8 @@ class PrioritizedReplay:
         # Only the filled prefix is stored: slots fill in order from 0 and never empty again.
         for name, store in self._storage.items():
             arrays[f"item/{name}"] = store[:size]
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as file:
-                np.savez(file, **arrays)
-                file.flush()
-                os.fsync(file.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_write(path) as file:
+            np.savez(file, **arrays)
 
     @classmethod
     def load(cls, path: str | Path, cfg: ReplayConfig, fields: FieldSpec) -> PrioritizedReplay:

@@ -107,6 +107,13 @@ def test_braking_distance_matches_the_world():
     world.step(dyn.command(np.zeros(2), world.velocity))
     assert world.position[0] - start == pytest.approx(predicted, abs=1e-6)
     assert predicted > 0.3  # the smoothing really costs braking distance
+    # The closed form against the step-by-step recursion at other speeds.
+    for speed in (0.0, 0.05, 0.2, 0.55, 1.0):
+        s, travelled = speed, 0.0
+        while s > 0:
+            travelled += dyn.dt * s
+            s = max(0.0, dyn.beta * s - dyn.reach)
+        assert dyn.braking_distance(np.array([speed]))[0] == pytest.approx(travelled, abs=1e-12)
 
 
 def test_clearance_and_exposure_agree_with_the_geometry_module():

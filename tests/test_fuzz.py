@@ -266,7 +266,10 @@ def codec_reason(key: str, payload: bytes) -> str:
 
 @pytest.fixture
 def live_learner(tmp_path: Path) -> Iterator[tuple[Learner, zenoh.Session, Keys]]:
-    """A Learner behind a real listening ZenohLearnerLink with an MCAP recorder, and a third-party session."""
+    """A Learner behind a real listening ZenohLearnerLink with an MCAP recorder, and a third-party session.
+    Torch runs on cfg.torch_threads meanwhile, as in `python -m learner` (two threads on two busy cores make
+    an update ~20x slower here)."""
+    threads = torch.get_num_threads()
     zcfg = ZenohConfig(namespace=f"haven/fuzz-{os.getpid()}", endpoint=free_tcp_endpoint())
     cfg: LearnerConfig = small_config(tmp_path, zenoh=zcfg)
     keys = Keys(zcfg.namespace)
@@ -275,6 +278,7 @@ def live_learner(tmp_path: Path) -> Iterator[tuple[Learner, zenoh.Session, Keys]
     recorder = McapRecorder(tmp_path / "log")
     attacker = open_session(zcfg, "attacker")
     try:
+        torch.set_num_threads(cfg.torch_threads)
         assert wait_for_peer(attacker)
         learner = Learner(cfg, link, tmp_path, recorder)
         learner.publish_weights()
@@ -284,6 +288,7 @@ def live_learner(tmp_path: Path) -> Iterator[tuple[Learner, zenoh.Session, Keys]
         recorder.close()
         link.close()
         learner_session.close()
+        torch.set_num_threads(threads)
 
 
 def test_hostile_flood_is_dropped_and_counted_and_valid_messages_all_get_through(live_learner, tmp_path: Path) -> None:
@@ -327,8 +332,9 @@ def test_hostile_flood_is_dropped_and_counted_and_valid_messages_all_get_through
         deadline = time.monotonic() + DEADLINE_S
         while handled() < sent:  # drain each round, so the bounded inbox never overflows
             assert time.monotonic() < deadline, f"round {round_}: {handled()} of {sent} messages handled"
-            if not learner.step():
+            if not learner.ingest():
                 time.sleep(0.005)
+        learner.train(max_updates=2)  # and learn from what got through
     learner.report()
     deadline = time.monotonic() + DEADLINE_S
     while not stats_seen:
@@ -507,7 +513,7 @@ def test_hostile_weights_are_refused_and_the_actor_acts_on_with_the_previous(tmp
               f"0 applied, the actor kept acting with v1; valid v2 applied afterwards")
 
 
-@pytest.mark.timeout(15)
+@pytest.mark.timeout(10)
 @pytest.mark.xfail(strict=True, reason="a first weights payload may describe any network size: the actor builds "
                    "it before checking, so one message can stall it for minutes or exhaust memory; see "
                    "docs/reliability.md, finding F5")

@@ -88,15 +88,17 @@ class Dynamics:
         return positions, velocities
 
     def braking_distance(self, speed: np.ndarray) -> np.ndarray:
-        """Distance covered from velocity `speed` (already reached) until full braking stops the agent."""
-        s = np.asarray(speed, dtype=float).copy()
-        total = np.zeros_like(s)
-        for _ in range(1000):
-            if not np.any(s > 0):
-                break
-            total += self.dt * s
-            s = np.maximum(0.0, self.beta * s - self.reach)
-        return total
+        """Distance covered from velocity `speed` (already reached) until full braking stops the agent.
+
+        Braking gives s_{k+1} = beta s_k - reach, i.e. s_k = beta^k (s_0 + c) - c with c = reach / (1 - beta);
+        the agent moves dt s_k for each of the n steps with s_k > 0 (closed form, no loop over steps).
+        """
+        s = np.maximum(np.asarray(speed, dtype=float), 0.0)
+        if not math.isfinite(self.reach):
+            return self.dt * s
+        c = self.reach / (1.0 - self.beta)
+        n = np.where(s > 0, np.ceil(np.log(c / (s + c)) / math.log(self.beta)), 0.0)
+        return self.dt * ((s + c) * (1.0 - self.beta**n) / (1.0 - self.beta) - c * n)
 
     def turn_per_step(self, speed: float) -> float:
         """Largest heading change (rad) one step can make while keeping `speed`: the rotated velocity must lie
@@ -177,14 +179,24 @@ def exposure(
     points = np.asarray(points, dtype=float)
     K, T = points.shape[:2]
     seen = np.zeros((K, T), dtype=bool)
-    if enemies.count == 0:
+    if enemies.count == 0 or K * T == 0:
         return seen
-    epos = enemies.pos[None] + np.asarray(times, dtype=float)[:, None, None] * enemy_velocity[None]  # (T, M, 2)
+    times = np.asarray(times, dtype=float)
+    # Drop the enemies that cannot reach any point within their sensing range (a cheap bound first).
+    flat = points.reshape(-1, 2)
+    centre = flat.mean(axis=0)
+    spread = np.sqrt(((flat - centre) ** 2).sum(axis=1).max())
+    travel = np.hypot(*enemy_velocity.T) * np.abs(times).max()
+    near = np.hypot(*(enemies.pos - centre).T) - spread - travel <= max(enemies.fov_range, enemies.ring_range)
+    if not near.any():
+        return seen
+    pos, vel, heading, aperture = enemies.pos[near], enemy_velocity[near], enemies.heading[near], enemies.aperture[near]
+    epos = pos[None] + times[:, None, None] * vel[None]  # (T, M, 2)
     rx = points[:, :, None, 0] - epos[None, :, :, 0]  # (K, T, M)
     ry = points[:, :, None, 1] - epos[None, :, :, 1]
     dist = np.hypot(rx, ry)
-    along = rx * np.cos(enemies.heading) + ry * np.sin(enemies.heading)
-    in_sector = (dist <= enemies.fov_range) & (along >= dist * np.cos(enemies.aperture / 2))
+    along = rx * np.cos(heading) + ry * np.sin(heading)
+    in_sector = (dist <= enemies.fov_range) & (along >= dist * np.cos(aperture / 2))
     ki, ti, mi = np.nonzero(in_sector | (dist <= enemies.ring_range))
     if len(ki) == 0:
         return seen

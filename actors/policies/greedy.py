@@ -14,8 +14,6 @@ asks for v_max along the winner through the inverse smoothing.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from actors.policies._planning import Clearance, Dynamics, exposure

@@ -115,7 +115,7 @@ def valleys(blocked: np.ndarray) -> list[tuple[int, int]]:
     if not blocked.any():
         return [(0, n - 1)]
     first = int(np.argmax(blocked))
-    free = ~np.roll(blocked, -first)  # starts on a blocked sector, so no run wraps in this frame
+    free = ~np.concatenate([blocked[first:], blocked[:first]])  # starts blocked, so no run wraps in this frame
     edges = np.diff(np.r_[0, free.astype(np.int8), 0])
     starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
     return [(int((s + first) % n), int((e + first) % n)) for s, e in zip(starts, ends, strict=True)]
