@@ -71,15 +71,15 @@ def bench(map_seed: int, episode_seed: int) -> None:
     step_ms, pf_ms = np.median(step) * 1e3, np.median(pf_calls) * 1e3
     print(f"map {map_seed}, episode {episode_seed}: 6 obstacles, 5 enemies (WorldConfig defaults)")
     print(f"yardsticks: World.step median {step_ms:.3f} ms; PF-FoV command median {pf_ms:.3f} ms")
-    header = f"{'method':8s} {'median ms':>9s} {'p95 ms':>7s} {'goal ms':>7s} {'x step':>7s} {'x PF':>6s} {'steps':>6s} {'episodes/s':>10s} {'steps/s':>8s}"
-    print(header)
+    columns = ("median ms", "p95 ms", "goal ms", "x step", "x PF", "steps", "episodes/s", "steps/s")
+    print(f"{'method':8s} " + " ".join(f"{c:>{max(6, len(c))}s}" for c in columns))
     for name in BASELINES:
         calls, wall, steps = timed_episode(name, map_seed, episode_seed)
         med, p95 = np.median(calls) * 1e3, np.percentile(calls, 95) * 1e3
         goal = f"{goals[name]:.1f}" if math.isfinite(goals[name]) else "-"
         print(
-            f"{name:8s} {med:9.3f} {p95:7.3f} {goal:>7s} {med / step_ms:7.2f} {med / pf_ms:6.2f} {steps:6d} "
-            f"{1.0 / wall:10.2f} {steps / wall:8.0f}"
+            f"{name:8s} {med:9.3f} {p95:6.3f} {goal:>7s} {med / step_ms:6.2f} {med / pf_ms:6.2f} {steps:6d} "
+            f"{1.0 / wall:10.2f} {steps / wall:7.0f}"
         )
 
 
@@ -136,7 +136,8 @@ def tune(name: str, grid: list[dict[str, Any]], maps: list[int], episode_seeds: 
             return float(np.mean(vals)) if vals else math.nan
 
         se = float(np.std([r["exposure"] for r in rs], ddof=1) / math.sqrt(len(rs))) if len(rs) > 1 else math.nan
-        rows.append((params, mean("success"), mean("collision"), mean("exposure"), se, mean("path_length"), mean("time_to_goal")))
+        metrics = [mean(k) for k in ("success", "collision", "exposure")] + [se, mean("path_length"), mean("time_to_goal")]
+        rows.append((params, *metrics))
     rows.sort(key=lambda r: (-r[1], r[2], r[3]))
     print(f"{name}: {len(grid)} settings x {n} episodes (maps {maps[0]}-{maps[-1]}, episode seeds {episode_seeds}), "
           f"{time.perf_counter() - start:.0f} s")

@@ -301,18 +301,13 @@ def test_the_exposure_term_bends_the_plan_out_of_a_watched_line(method):
     turn = {}
     for weight in (0.0, 5.0):
         world, pos, vel, watcher = watched_line()
-        if method == "dwa":
-            planner = DWAPolicy(w_exposure=weight)
-            planner.reset(world)
-            plan = lambda p, v: planner.plan(p, v, world.goal, watcher, np.zeros((1, 2)), world.obstacle_edges)  # noqa: E731
-        else:
-            planner = MPPITracker(w_exposure=weight)
-            planner.reset(world)
-            plan = lambda p, v: planner.plan(p, v, world.goal, watcher, np.zeros((1, 2)), world.obstacle_edges)  # noqa: E731
+        planner = DWAPolicy(w_exposure=weight) if method == "dwa" else MPPITracker(w_exposure=weight)
+        planner.reset(world)
         dyn = planner.dynamics
         v = vel
         for _ in range(3):  # three planning steps on the model, as the world would execute them
-            pos, v = pos + dyn.dt * v, dyn.reachable(plan(pos, v), v)
+            target = planner.plan(pos, v, world.goal, watcher, np.zeros((1, 2)), world.obstacle_edges)
+            pos, v = pos + dyn.dt * v, dyn.reachable(target, v)
         turn[weight] = abs(math.degrees(math.atan2(v[1], v[0]) - math.atan2(vel[1], vel[0])))
     assert turn[0.0] < 3.0  # straight on when exposure is free
     assert turn[5.0] > 8.0

@@ -54,7 +54,8 @@ REPO = Path(__file__).resolve().parents[1]
 DEADLINE_S = 120.0
 LEASE_S = 10.0
 """Zenoh's default liveliness lease: a frozen peer (its TCP link still open) is only noticed after it."""
-ACTOR_FLAGS = ("--publish-batch", "16", "--env.world.max-steps", "200")
+ACTOR_BATCH = 16
+ACTOR_FLAGS = ("--publish-batch", str(ACTOR_BATCH), "--env.world.max-steps", "200")
 LEARNER_FLAGS = (
     "--spawn-actors", "0", "--replay.capacity", "20000", "--replay.min-size", "64",
     "--replay.samples-per-insert", "4", "--publish-every", "5", "--progress-seconds", "0.5",
@@ -375,6 +376,23 @@ def test_actor_children_exit_when_their_launcher_is_killed(tmp_path: Path, proce
         session.close()
 
 
+@pytest.mark.xfail(strict=True, reason="`python -m learner --spawn-actors N` leaves its actor processes running when "
+                   "it is SIGKILLed, and a resumed learner starts a second set under the same ids: see "
+                   "docs/reliability.md, finding F2")
+def test_spawned_actors_exit_when_their_learner_is_killed(tmp_path: Path, processes: Processes) -> None:
+    zcfg = loopback("spawned")
+    learner = processes.start("learner", learner_command(tmp_path / "run", zcfg, "--spawn-actors", "1", "--no-evaluator"))
+
+    def spawned() -> list[int]:
+        return [pid for pid in child_pids(learner.pid) if b"actors" in Path(f"/proc/{pid}/cmdline").read_bytes()]
+
+    wait_until(lambda: len(spawned()) == 1, "the spawned actor process", processes=processes)
+    (actor,) = spawned()
+    processes.orphans.append(actor)
+    processes.signal("learner", signal.SIGKILL)
+    wait_until(lambda: not Path(f"/proc/{actor}").exists(), "the spawned actor to exit", timeout=8.0)
+
+
 def child_pids(pid: int) -> list[int]:
     found = []
     for entry in Path("/proc").iterdir():
@@ -675,7 +693,7 @@ def test_the_actor_that_kept_running_reconnects_and_acts_with_the_new_weights(cr
     assert missing_seqs([b.seq for b in after]) == 0, "what it buffered while alone arrived whole, in order"
     assert crash.actor_code == 0
     # Every batch 0 .. last was made by the actor; the final checkpoint counts those that reached replay.
-    produced = (max(b.seq for b in after) + 1) * int(ACTOR_FLAGS[1])
+    produced = (max(b.seq for b in after) + 1) * ACTOR_BATCH
     accepted = load_checkpoint(crash.run_dir / "checkpoint.pt")["counters"]["accepted"]
     figure(f"actor across the learner crash: same incarnation, reconnected by itself; {produced - accepted} of "
            f"{produced} transitions it produced never reached a surviving replay")

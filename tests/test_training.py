@@ -149,3 +149,45 @@ def test_epsilon_schedules():
     eps = [epsilon_at(apex, i, 0) for i in range(4)]
     assert eps[0] == pytest.approx(0.4) and eps[-1] == pytest.approx(0.4**8)
     assert np.all(np.diff(eps) < 0)
+
+
+@pytest.mark.slow
+def test_short_training_beats_the_untrained_policy(tmp_path):
+    """Serial training on easy maps with a tight step cap (only a direct route makes it in time): after 800
+    updates the greedy DTQN succeeds clearly more often on held-out maps than the untrained, uniformly
+    exploring policy it started as."""
+    from actors.policies.haven import HavenPolicy
+    from actors.rollout import run_episode
+
+    world = WorldConfig(max_steps=150, n_obstacles=(4, 6), n_enemies=(2, 3))
+    env = EnvConfig(world=world)
+    actor = ActorConfig(publish_batch=16, env=env, train_obstacles=(4, 6), train_enemies=(2, 3), epsilon_decay=1500)
+    cfg = LearnerConfig(
+        run_dir=str(tmp_path / "run"),
+        serial=True,
+        max_updates=800,
+        replay=ReplayConfig(capacity=20_000, min_size=256, samples_per_insert=8.0),
+        publish_every=10,
+        progress_seconds=30,
+        log_transitions=False,
+        actor=actor,
+    )
+    learner = run(cfg, threading.Event())
+
+    class Uniform:
+        history = 3
+
+        def __init__(self):
+            self.rng = np.random.default_rng(0)
+
+        def reset(self):
+            pass
+
+        def select(self, obs, info):
+            return int(self.rng.choice(np.flatnonzero(obs["obs_mask"])))
+
+    maps = range(100, 116)
+    trained = HavenPolicy(model=learner.dqn.online)
+    learned = np.mean([run_episode(trained, True, env, m, 0)["success"] for m in maps])
+    untrained = np.mean([run_episode(Uniform(), True, env, m, 0)["success"] for m in maps])
+    assert learned >= 0.7 and learned >= untrained + 0.25, (learned, untrained)

@@ -71,7 +71,9 @@ class Dynamics:
         """The bounded command toward v_target: inverse smoothing of the nearest reachable velocity."""
         return inverse_smoothing(self.reachable(v_target, velocity), velocity, self.beta)
 
-    def rollout(self, position: np.ndarray, velocity: np.ndarray, v_targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def rollout(
+        self, position: np.ndarray, velocity: np.ndarray, v_targets: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Positions and velocities (K, T, 2) when each of K sequences of T velocity targets is tracked with
         bounded commands. positions[:, k] is the position at time (k + 2) dt: the first one command k moves
         (the next position, p + dt v, is already fixed by the current velocity)."""
