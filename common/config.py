@@ -240,7 +240,7 @@ class ReplayConfig:
     """Added to |TD error| so no transition gets zero priority."""
     min_size: int = 1_000
     """Transitions needed before learning starts."""
-    samples_per_insert: float = 8.0
+    samples_per_insert: float = 16.0
     """Target ratio of sampled to inserted transitions."""
     spi_tolerance: float = 0.5
     """Allowed relative deviation from samples_per_insert before updates (or inserts) wait."""
