@@ -1,10 +1,10 @@
 """The classical baselines' speed, and the tuning sweeps behind their defaults (docs/baselines.md).
 
     python bench/baselines.py [--map-seed 1000] [--episode-seed 0]
-        per-call command() time (median, p95) of VFH+, DWA, greedy and MPPI on one default map (6 obstacles,
-        5 enemies) over one full episode each, and episodes/s of that episode loop. The world's own step and
-        HAVEN's potential-field command run in the same process as the yardsticks. Goals: VFH+ <= 0.5 ms,
-        DWA <= 1 ms, MPPI <= 5 ms at 64 x 5.
+        per-call command() time (median and p95 wall, median CPU) of VFH+, DWA, greedy and MPPI on one
+        default map (6 obstacles, 5 enemies) over one full episode each, and episodes/s of that episode
+        loop. The world's own step and HAVEN's potential-field command run in the same process as the
+        yardsticks. Goals: VFH+ <= 0.5 ms, DWA <= 1 ms, MPPI <= 5 ms at 64 x 5.
 
     python bench/baselines.py --tune dwa --grid w_speed=0.5,1 clearance_cap=0.5,1 [--maps 1000-1019]
         [--episode-seeds 0,1] [--jobs 2]
@@ -18,6 +18,7 @@ import argparse
 import ast
 import itertools
 import math
+import os
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -37,19 +38,22 @@ BASELINES = ("vfh", "dwa", "greedy", "mppi")
 EVALUATION_MAPS = range(0, 100)
 
 
-def timed_episode(name: str, map_seed: int, episode_seed: int) -> tuple[np.ndarray, float, int]:
-    """One episode of a method: per-call command() seconds, the episode's wall time, its steps."""
+def timed_episode(name: str, map_seed: int, episode_seed: int) -> tuple[np.ndarray, np.ndarray, float, int]:
+    """One episode of a method: per-call command() wall and CPU seconds, the episode's wall time, its steps.
+
+    CPU time (this thread's) is what a free core would take; wall time includes other processes' load."""
     world = World(WorldConfig(), map_seed, episode_seed)
     policy = make_policy(name)
-    calls = []
+    wall, cpu = [], []
     start = time.perf_counter()
     policy.reset(world)
     while not world.done:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         u = policy.command(world)
-        calls.append(time.perf_counter() - t0)
+        cpu.append(time.thread_time() - c0)
+        wall.append(time.perf_counter() - t0)
         world.step(u)
-    return np.array(calls), time.perf_counter() - start, world.t
+    return np.array(wall), np.array(cpu), time.perf_counter() - start, world.t
 
 
 def world_step_seconds(map_seed: int, episode_seed: int, steps: int = 300) -> np.ndarray:
@@ -67,19 +71,20 @@ def world_step_seconds(map_seed: int, episode_seed: int, steps: int = 300) -> np
 def bench(map_seed: int, episode_seed: int) -> None:
     goals = {"vfh": 0.5, "dwa": 1.0, "greedy": math.nan, "mppi": 5.0}
     step = world_step_seconds(map_seed, episode_seed)
-    pf_calls, _, _ = timed_episode("pf-fov", map_seed, episode_seed)
+    pf_calls, _, _, _ = timed_episode("pf-fov", map_seed, episode_seed)
     step_ms, pf_ms = np.median(step) * 1e3, np.median(pf_calls) * 1e3
-    print(f"map {map_seed}, episode {episode_seed}: 6 obstacles, 5 enemies (WorldConfig defaults)")
+    load = os.getloadavg()[0]
+    print(f"map {map_seed}, episode {episode_seed}: 6 obstacles, 5 enemies (defaults); load average {load:.1f}")
     print(f"yardsticks: World.step median {step_ms:.3f} ms; PF-FoV command median {pf_ms:.3f} ms")
-    columns = ("median ms", "p95 ms", "goal ms", "x step", "x PF", "steps", "episodes/s", "steps/s")
+    columns = ("median ms", "p95 ms", "CPU ms", "goal ms", "x step", "x PF", "steps", "episodes/s", "steps/s")
     print(f"{'method':8s} " + " ".join(f"{c:>{max(6, len(c))}s}" for c in columns))
     for name in BASELINES:
-        calls, wall, steps = timed_episode(name, map_seed, episode_seed)
-        med, p95 = np.median(calls) * 1e3, np.percentile(calls, 95) * 1e3
+        calls, cpu, wall, steps = timed_episode(name, map_seed, episode_seed)
+        med, p95, cpu_med = np.median(calls) * 1e3, np.percentile(calls, 95) * 1e3, np.median(cpu) * 1e3
         goal = f"{goals[name]:.1f}" if math.isfinite(goals[name]) else "-"
         print(
-            f"{name:8s} {med:9.3f} {p95:6.3f} {goal:>7s} {med / step_ms:6.2f} {med / pf_ms:6.2f} {steps:6d} "
-            f"{1.0 / wall:10.2f} {steps / wall:7.0f}"
+            f"{name:8s} {med:9.3f} {p95:6.3f} {cpu_med:6.3f} {goal:>7s} {med / step_ms:6.2f} {med / pf_ms:6.2f} "
+            f"{steps:6d} {1.0 / wall:10.2f} {steps / wall:7.0f}"
         )
 
 
@@ -122,6 +127,11 @@ def _episode(args: tuple[str, dict[str, Any], int, int]) -> dict[str, float]:
 def tune(name: str, grid: list[dict[str, Any]], maps: list[int], episode_seeds: list[int], jobs: int) -> None:
     if set(maps) & set(EVALUATION_MAPS):
         raise SystemExit("maps 0..99 are the evaluation seeds; tune on others (1000-1019)")
+    for params in grid:  # fail here, with the culprit named, rather than inside a worker
+        try:
+            make_policy(name, **params)
+        except (TypeError, ValueError) as exc:
+            raise SystemExit(f"{name} does not take {params}: {exc}") from None
     tasks = [(name, p, m, e) for p in grid for m in maps for e in episode_seeds]
     n = len(maps) * len(episode_seeds)
     start = time.perf_counter()
@@ -136,8 +146,8 @@ def tune(name: str, grid: list[dict[str, Any]], maps: list[int], episode_seeds: 
             return float(np.mean(vals)) if vals else math.nan
 
         se = float(np.std([r["exposure"] for r in rs], ddof=1) / math.sqrt(len(rs))) if len(rs) > 1 else math.nan
-        metrics = [mean(k) for k in ("success", "collision", "exposure")] + [se, mean("path_length"), mean("time_to_goal")]
-        rows.append((params, *metrics))
+        rates = [mean(k) for k in ("success", "collision", "exposure")]
+        rows.append((params, *rates, se, mean("path_length"), mean("time_to_goal")))
     rows.sort(key=lambda r: (-r[1], r[2], r[3]))
     print(f"{name}: {len(grid)} settings x {n} episodes (maps {maps[0]}-{maps[-1]}, episode seeds {episode_seeds}), "
           f"{time.perf_counter() - start:.0f} s")

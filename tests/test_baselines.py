@@ -22,7 +22,7 @@ from actors.policies.dwa import (
     speed_cost,
 )
 from actors.policies.greedy import GreedyPolicy, greedy_costs
-from actors.policies.mppi import MPPIPolicy, MPPITracker, mppi_update
+from actors.policies.mppi import MPPITracker, mppi_update
 from actors.policies.vfh import (
     VFHPlusPolicy,
     binary_histogram,
@@ -30,6 +30,7 @@ from actors.policies.vfh import (
     exposed_sectors,
     masked_histogram,
     primary_histogram,
+    sector_distance,
     select_direction,
     valleys,
 )
@@ -48,9 +49,6 @@ def square(cx: float, cy: float, half: float) -> np.ndarray:
 
 def enemy(x: float, y: float, heading: float, aperture_deg: float = 60.0) -> EnemyState:
     return EnemyState(np.array([[x, y]]), np.array([heading]), np.array([math.radians(aperture_deg)]), 5.0, 1.5)
-
-
-NO_ENEMIES = EnemyState(np.zeros((0, 2)), np.zeros(0), np.zeros(0), 5.0, 1.5)
 
 
 def sector_angle(sector: float) -> float:
@@ -157,9 +155,13 @@ def test_each_baseline_reaches_the_goal_on_an_empty_map_within_the_speed_cap(nam
 
 def test_baselines_run_on_a_default_map_and_are_deterministic():
     for name in ("vfh", "dwa", "greedy", "mppi"):
-        a = run_low_level(World(WorldConfig(max_steps=60), 1000, 0), make_policy(name))
-        b = run_low_level(World(WorldConfig(max_steps=60), 1000, 0), make_policy(name))
-        assert a == b, name
+        runs = []
+        for _ in range(2):
+            world = World(WorldConfig(max_steps=60), 1000, 0)
+            run_low_level(world, make_policy(name))
+            runs.append(np.array(world.trajectory))
+        assert len(runs[0]) == 61, name
+        np.testing.assert_array_equal(runs[0], runs[1], err_msg=name)
 
 
 # -- VFH+ ---------------------------------------------------------------------------------------------------
@@ -225,13 +227,30 @@ def test_vfh_enemy_fov_over_the_direct_path_shifts_the_choice():
     assert select_direction(free, 0.0, 0.0, 0.0, 16, exposed=exposed, mu_exposure=0.0) == pytest.approx(0.0)
     chosen = select_direction(free, 0.0, 0.0, 0.0, 16, exposed=exposed, mu_exposure=60.0)
     assert chosen != pytest.approx(0.0) and not exposed[round(chosen) % N]
-    # The nearest unexposed heading, not an arbitrary one.
-    assert np.abs(np.remainder(chosen + N / 2, N) - N / 2) <= np.abs(np.flatnonzero(~exposed) - 0).min() + N / 4
+    # The unexposed heading nearest the target (30 deg here), not an arbitrary one.
+    unexposed = np.flatnonzero(~exposed)
+    assert chosen == unexposed[np.argmin(sector_distance(unexposed, 0.0, N))]
 
 
-def test_vfh_rejects_bad_parameters():
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: VFHPlusPolicy(n_sectors=72, s_max=80),
+        lambda: VFHPlusPolicy(low_threshold=5.0, high_threshold=2.0),
+        lambda: VFHPlusPolicy(window=0.0),
+        lambda: DWAPolicy(horizon=0.0),
+        lambda: DWAPolicy(n_speeds=1),
+        lambda: GreedyPolicy(n_headings=2),
+        lambda: MPPITracker(horizon_steps=0),
+        lambda: MPPITracker(temperature=0.0),
+    ],
+)
+def test_bad_parameters_are_refused_at_construction(make):
     with pytest.raises(ValueError):
-        VFHPlusPolicy(n_sectors=72, s_max=80)
+        make()
+
+
+def test_vfh_boundary_samples_refuse_a_zero_spacing():
     with pytest.raises(ValueError):
         boundary_samples(Obstacles([]), FAR, 0.0)
 
@@ -324,8 +343,6 @@ def test_greedy_costs_prefer_progress_then_clearance_and_cover():
     assert cost[0] < cost[2]  # clearance
     assert cost[0] < cost[3]  # exposure
     assert cost[4] == math.inf  # contact
-    with pytest.raises(ValueError):
-        GreedyPolicy(n_headings=2)
 
 
 # -- MPPI --------------------------------------------------------------------------------------------------
@@ -353,9 +370,6 @@ def test_mppi_tracker_heads_for_its_target_and_resets_on_a_new_world():
     for _ in range(8):
         world.step(tracker(world, target))
     assert world.velocity[1] > 0.3 and abs(world.velocity[0]) < 0.15
-    fresh = World(EMPTY, 0, 0)
-    tracker.command(fresh, fresh.goal)
-    assert tracker._world is fresh
-    with pytest.raises(ValueError):
-        MPPITracker(horizon_steps=0)
-    assert isinstance(MPPIPolicy().tracker, MPPITracker)
+    # Handed a new world, it starts over: the same first command as a brand-new tracker there.
+    fresh, twin = World(EMPTY, 0, 0), World(EMPTY, 0, 0)
+    np.testing.assert_array_equal(tracker.command(fresh, fresh.goal), MPPITracker().command(twin, twin.goal))

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import hashlib
 import io
 import json
@@ -234,10 +235,12 @@ class LoggedBatch:
 
 def logged_batches(source: Path, report: ReadReport | None = None) -> list[LoggedBatch]:
     """The transition batches an MCAP log holds (one file or a run's log directory), in file order."""
-    return [
-        LoggedBatch(r.data["actor"], r.data["incarnation"], int(r.data["seq"]), int(r.data["policy_version"]), r.log_time)
-        for r in iter_log(source, kinds=("transitions",), report=report)
-    ]
+    batches = []
+    for record in iter_log(source, kinds=("transitions",), report=report):
+        data = record.data
+        batches.append(LoggedBatch(data["actor"], data["incarnation"], int(data["seq"]), int(data["policy_version"]),
+                                   record.log_time))
+    return batches
 
 
 def missing_seqs(seqs: list[int]) -> int:
@@ -269,60 +272,56 @@ def test_frozen_or_killed_actor_is_noticed_training_goes_on_and_its_restart_is_a
     zcfg = loopback("actor")
     cfg = small_config(tmp_path / "run", zenoh=zcfg)
     with learner_over_zenoh(cfg, tmp_path / "run", record=True) as learner:
+        wait = functools.partial(wait_until, step=functools.partial(learner_step, learner), processes=processes)
         log_dir = learner.recorder.run_dir
         processes.start("victim", actor_command(zcfg, "victim"))
         processes.start("steady", actor_command(zcfg, "steady"))
-        wait_until(lambda: {"victim-0", "steady-0"} <= learner.incarnations.keys() and learner.dqn.updates > 0,
-                   "both actors' transitions and the first updates", step=lambda: learner_step(learner), processes=processes)
+        wait(lambda: {"victim-0", "steady-0"} <= learner.incarnations.keys() and learner.dqn.updates > 0,
+             "both actors' transitions and the first updates")
         first_incarnation = learner.incarnations["victim-0"]
 
         # Frozen: the TCP link stays open, so only the liveliness lease reveals it.
         processes.signal("victim", signal.SIGSTOP)
-        frozen_noticed = wait_until(lambda: "victim-0" not in learner.alive, "the frozen actor to leave",
-                                    step=lambda: learner_step(learner), processes=processes)
+        frozen_noticed = wait(lambda: "victim-0" not in learner.alive, "the frozen actor to leave")
         updates = learner.dqn.updates
-        wait_until(lambda: learner.dqn.updates >= updates + 5, "updates with the frozen actor gone",
-                   step=lambda: learner_step(learner), processes=processes)
+        wait(lambda: learner.dqn.updates >= updates + 5, "updates with the frozen actor gone")
         processes.signal("victim", signal.SIGCONT)
-        resumed_at = time.time_ns()
+        thawed_at = time.time_ns()
 
         def victim_sent_again() -> bool:
             learner.recorder.flush()
-            return any(b.actor == "victim-0" and b.log_time > resumed_at for b in logged_batches(log_dir))
+            return any(b.actor == "victim-0" and b.log_time > thawed_at for b in logged_batches(log_dir))
 
-        wait_until(lambda: "victim-0" in learner.alive and victim_sent_again(), "the thawed actor's transitions",
-                   step=lambda: learner_step(learner), processes=processes, interval=1.0)
+        wait(lambda: "victim-0" in learner.alive and victim_sent_again(), "the thawed actor's transitions",
+             interval=1.0)
 
         # Killed: the kernel closes its socket, so the leave shows well before the lease.
         processes.signal("victim", signal.SIGKILL)
-        killed_noticed = wait_until(lambda: "victim-0" not in learner.alive, "the killed actor to leave",
-                                    step=lambda: learner_step(learner), processes=processes)
+        killed_noticed = wait(lambda: "victim-0" not in learner.alive, "the killed actor to leave")
         killed_at, updates = time.time_ns(), learner.dqn.updates
-        wait_until(lambda: learner.dqn.updates >= updates + 5, "updates after the kill",
-                   step=lambda: learner_step(learner), processes=processes)
+        wait(lambda: learner.dqn.updates >= updates + 5, "updates after the kill")
         restarted_at = time.time_ns()
         processes.start("victim-restarted", actor_command(zcfg, "victim"))
-        wait_until(lambda: learner.incarnations["victim-0"] != first_incarnation and "victim-0" in learner.alive,
-                   "the restarted actor's new incarnation", step=lambda: learner_step(learner), processes=processes)
+        wait(lambda: learner.incarnations["victim-0"] != first_incarnation and "victim-0" in learner.alive,
+             "the restarted actor's new incarnation")
         learner.ingest()
 
         assert sum(learner.dropped.values()) == 0 and learner.link.dropped == 0
         learner.recorder.flush()
         batches = logged_batches(log_dir)
         victim = [b for b in batches if b.actor == "victim-0"]
-        incarnations = list(dict.fromkeys(b.incarnation for b in victim))
-        assert incarnations == [first_incarnation, learner.incarnations["victim-0"]]
-        before_kill = [b.seq for b in victim if b.incarnation == first_incarnation]
-        after_restart = [b.seq for b in victim if b.incarnation != first_incarnation]
-        assert min(after_restart) == 0, "a new incarnation numbers its batches afresh"
-        assert any(b.log_time > resumed_at for b in victim if b.incarnation == first_incarnation)
+        lives = list(dict.fromkeys(b.incarnation for b in victim))
+        assert lives == [first_incarnation, learner.incarnations["victim-0"]]
+        first_life = [b.seq for b in victim if b.incarnation == first_incarnation]
+        assert min(b.seq for b in victim if b.incarnation != first_incarnation) == 0, "a new incarnation starts afresh"
+        assert any(b.log_time > thawed_at for b in victim if b.incarnation == first_incarnation)
         assert any(b.actor == "steady-0" and killed_at < b.log_time < restarted_at for b in batches), (
             "the other actor's transitions kept arriving while the victim was gone"
         )
         figure(
             f"actor SIGSTOP noticed after {frozen_noticed:.1f} s (lease {LEASE_S:.0f} s); SIGKILL noticed after "
-            f"{killed_noticed:.1f} s; batches missing across the freeze: {missing_seqs(before_kill)} of "
-            f"{len(before_kill)}; restart: new incarnation from seq 0; learner dropped 0"
+            f"{killed_noticed:.1f} s; batches missing across the freeze: {missing_seqs(first_life)} of "
+            f"{len(first_life)}; restart: new incarnation from seq 0; learner dropped 0"
         )
 
 
@@ -332,8 +331,8 @@ def test_a_frozen_actor_does_not_hold_up_the_weights_broadcast(tmp_path: Path, p
     zcfg = loopback("frozen")
     with learner_over_zenoh(small_config(tmp_path, zenoh=zcfg), tmp_path) as learner:
         processes.start("frozen", actor_command(zcfg, "frozen"))
-        wait_until(lambda: "frozen-0" in learner.incarnations, "the actor's transitions", step=lambda: learner_step(learner),
-                   processes=processes)
+        wait_until(lambda: "frozen-0" in learner.incarnations, "the actor's transitions",
+                   step=functools.partial(learner_step, learner), processes=processes)
         learner.link.actor_events()
         processes.signal("frozen", signal.SIGSTOP)
         try:
@@ -365,7 +364,7 @@ def test_actor_children_exit_when_their_launcher_is_killed(tmp_path: Path, proce
     try:
         launcher = processes.start("launcher", actor_command(zcfg, "family", "--num", "2"))
         wait_until(lambda: {"family-0", "family-1"} <= alive, "both actors' tokens", step=track, processes=processes)
-        children = [pid for pid in child_pids(launcher.pid) if b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes()]
+        children = [pid for pid in child_pids(launcher.pid) if b"spawn_main" in cmdline(pid)]
         processes.orphans += child_pids(launcher.pid)
         assert len(children) == 1
         processes.signal("launcher", signal.SIGKILL)
@@ -381,16 +380,23 @@ def test_actor_children_exit_when_their_launcher_is_killed(tmp_path: Path, proce
                    "docs/reliability.md, finding F2")
 def test_spawned_actors_exit_when_their_learner_is_killed(tmp_path: Path, processes: Processes) -> None:
     zcfg = loopback("spawned")
-    learner = processes.start("learner", learner_command(tmp_path / "run", zcfg, "--spawn-actors", "1", "--no-evaluator"))
+    command = learner_command(tmp_path / "run", zcfg, "--spawn-actors", "1", "--no-evaluator")
+    learner = processes.start("learner", command)
 
     def spawned() -> list[int]:
-        return [pid for pid in child_pids(learner.pid) if b"actors" in Path(f"/proc/{pid}/cmdline").read_bytes()]
+        return [pid for pid in child_pids(learner.pid) if b"actors" in cmdline(pid)]
 
     wait_until(lambda: len(spawned()) == 1, "the spawned actor process", processes=processes)
     (actor,) = spawned()
     processes.orphans.append(actor)
     processes.signal("learner", signal.SIGKILL)
     wait_until(lambda: not Path(f"/proc/{actor}").exists(), "the spawned actor to exit", timeout=8.0)
+
+
+def cmdline(pid: int) -> bytes:
+    with contextlib.suppress(OSError):
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    return b""
 
 
 def child_pids(pid: int) -> list[int]:
@@ -416,21 +422,21 @@ def test_actor_without_a_learner_buffers_a_bounded_amount_and_delivers_the_newes
         assert not link.learner_alive() and actor.published == 0
         assert 0 < actor.buffered <= cfg.max_buffered
         assert actor.decisions == actor.buffered + actor.dropped + len(actor.adder)
-        dropped_batches = actor.dropped // cfg.publish_batch  # batches 0 .. dropped_batches-1, the oldest
 
         learner_session = open_session(zcfg, "learner")
         learner_link = ZenohLearnerLink(learner_session, Keys(zcfg.namespace))
         received: list[int] = []
+        # The actor is not stepped meanwhile, so what it dropped stays fixed: batches 0 .. dropped_batches-1.
+        reconnect = wait_until(link.learner_alive, "the actor to see the learner")
+        dropped_batches = actor.dropped // cfg.publish_batch
 
-        def take() -> bool:
-            for key, payload in learner_link.take_transitions(100):
+        def delivered() -> bool:
+            for _, payload in learner_link.take_transitions(100):
                 batch = decode_transitions(payload, history=cfg.env.candidates.history, expected_actor="lonely-0")
                 received.append(batch.seq)
-            return False
+            return actor.published > 0 and not actor.outbox and len(received) == actor.seq - dropped_batches
 
-        reconnect = wait_until(link.learner_alive, "the actor to see the learner", step=actor.step)
-        wait_until(lambda: take() or (actor.published and not actor.outbox and len(received) == actor.seq - dropped_batches),
-                   "the buffered batches", step=actor.step)
+        wait_until(delivered, "the buffered batches", step=actor.step)
         assert received == list(range(dropped_batches, actor.seq)), "the newest kept, in order, none lost"
         assert actor.published == len(received) * cfg.publish_batch
         assert actor.decisions == actor.published + actor.dropped + actor.buffered + len(actor.adder)
@@ -486,9 +492,9 @@ def test_truncated_weights_are_refused_and_the_actor_acts_on_with_the_previous(t
     with actor_with_weights(tmp_path) as (actor, learner, good):
         message = msgpack.unpackb(good)
         blob = message["state_dict"]
-        truncated = [good[: len(good) // 2], good[:-1]] + [
-            msgpack.packb({**message, "version": 2, "state_dict": blob[:cut]}) for cut in (0, 100, len(blob) // 2, len(blob) - 1)
-        ]
+        cuts = (0, 100, len(blob) // 2, len(blob) - 1)
+        truncated = [good[: len(good) // 2], good[:-1]]
+        truncated += [msgpack.packb({**message, "version": 2, "state_dict": blob[:cut]}) for cut in cuts]
         for payload in truncated:
             send_and_wait_refused(actor, learner, payload)
         assert actor.client.refused == len(truncated)
@@ -500,10 +506,11 @@ def test_truncated_weights_are_refused_and_the_actor_acts_on_with_the_previous(t
 def test_bit_flipped_weights_are_refused(tmp_path: Path) -> None:
     with actor_with_weights(tmp_path) as (actor, learner, good):
         message = msgpack.unpackb(good)
-        corrupt = msgpack.packb({**message, "version": 2, "state_dict": flip_low_mantissa_byte(message["state_dict"])})
-        _, _, state_dict = decode_weights(good)
-        assert any(not torch.equal(a, b) for a, b in zip(state_dict.values(), decode_weights(corrupt)[2].values()))
-        send_and_wait_refused(actor, learner, corrupt)
+        flipped = flip_low_mantissa_byte(message["state_dict"])
+        # torch itself loads the flipped blob: only its values differ from the original's.
+        loaded = torch.load(io.BytesIO(flipped), weights_only=True)
+        assert any(not torch.equal(loaded[name], tensor) for name, tensor in decode_weights(good)[2].items())
+        send_and_wait_refused(actor, learner, msgpack.packb({**message, "version": 2, "state_dict": flipped}))
         keeps_acting_with_v1(actor)
 
 
@@ -520,7 +527,8 @@ def corrupt_resumes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple
     learner = Learner(cfg, link, base)
     rng = np.random.default_rng(0)
     for seq in range(4):
-        link.put_transitions("seed-0", encode_transitions(synthetic_transitions(rng, batch=32, actor="seed-0", seq=seq)))
+        batch = synthetic_transitions(rng, batch=32, actor="seed-0", seq=seq)
+        link.put_transitions("seed-0", encode_transitions(batch))
     learner.ingest()
     assert learner.train() > 0
     learner.checkpoint()
@@ -534,7 +542,8 @@ def corrupt_resumes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple
         before = {f: sha256(run_dir / f) for f in ("checkpoint.pt", "replay.npz")}
         command = [sys.executable, "-m", "learner", "--run-dir", str(run_dir), "--resume", "--serial", "--save-replay",
                    "--max-updates", "1", "--replay.capacity", "5000", "--replay.min-size", "64"]
-        runs[name] = (run_dir, before, subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE))
+        proc = subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        runs[name] = (run_dir, before, proc)
     results = {}
     for name, (run_dir, before, proc) in runs.items():
         _, err = proc.communicate(timeout=DEADLINE_S)
@@ -575,7 +584,6 @@ class CrashRun:
     killed_log: Path
     """The killed learner's MCAP file, never finalized."""
     resumed_logs: list[Path]
-    last_stats_killed: dict[str, float]
     first_stats_resumed: dict[str, float]
     first_weights_resumed: bytes
     resumed_stderr: str
@@ -613,7 +621,6 @@ def crash(tmp_path_factory: pytest.TempPathFactory) -> Iterator[CrashRun]:
         killed_at = time.monotonic()
         for name in ("checkpoint.pt", "replay.npz"):
             shutil.copy(run_dir / name, snapshot / name)
-        last_stats_killed = stats.latest()
         (killed_log,) = sorted((run_dir / "log").glob("log-*.mcap"))
         time.sleep(2.0)  # the actor goes on alone for a while
         checkpoint = load_checkpoint(snapshot / "checkpoint.pt")
@@ -622,9 +629,13 @@ def crash(tmp_path_factory: pytest.TempPathFactory) -> Iterator[CrashRun]:
         wait_until(lambda: stats.decoded_since(resumed_at), "the resumed learner's stats", processes=processes)
         outage = time.monotonic() - killed_at
         first_stats = stats.decoded_since(resumed_at)[0]
-        wait_until(lambda: stats.latest().get("learner.updates", 0) >= checkpoint["dqn"]["updates"] + 30
-                   and stats.latest().get("learner.transitions_accepted", 0) >= first_stats["learner.transitions_accepted"] + 160,
-                   "the resumed learner to train on new transitions", processes=processes)
+
+        def trained_on_new_transitions() -> bool:
+            latest = stats.latest()
+            return (latest.get("learner.updates", 0) >= checkpoint["dqn"]["updates"] + 30
+                    and latest["learner.transitions_accepted"] >= first_stats["learner.transitions_accepted"] + 160)
+
+        wait_until(trained_on_new_transitions, "the resumed learner to train on new transitions", processes=processes)
         processes.signal("resumed", signal.SIGTERM)
         resumed_code = processes.wait("resumed")
         processes.signal("actor", signal.SIGTERM)
@@ -632,7 +643,7 @@ def crash(tmp_path_factory: pytest.TempPathFactory) -> Iterator[CrashRun]:
         yield CrashRun(
             cfg=cfg, run_dir=run_dir, snapshot=snapshot, killed_log=killed_log,
             resumed_logs=[p for p in sorted((run_dir / "log").glob("log-*.mcap")) if p != killed_log],
-            last_stats_killed=last_stats_killed, first_stats_resumed=first_stats,
+            first_stats_resumed=first_stats,
             first_weights_resumed=weights.since(resumed_at)[0], resumed_stderr=processes.stderr("resumed"),
             resumed_code=resumed_code, actor_code=actor_code, outage_s=outage,
         )  # fmt: skip
@@ -660,10 +671,9 @@ def test_resumed_learner_continues_model_optimizer_and_counters_from_the_last_ch
     assert final["counters"]["minutes"] > counters["minutes"], "wall time accumulates across the restart"
     adam_steps = {int(s["step"]) for s in final["dqn"]["optimizer"]["state"].values()}
     assert adam_steps == {final["dqn"]["updates"]}, "Adam's moments went on from the checkpoint's"
-    lost = crash.last_stats_killed["learner.transitions_accepted"] - counters["accepted"]
-    figure(f"learner SIGKILL: resumed at update {updates} (the killed one had reached "
-           f"{crash.last_stats_killed['learner.updates']:.0f}); {lost:.0f} accepted transitions were newer than "
-           f"the last checkpoint and are lost; outage to the first stats of the resumed learner {crash.outage_s:.1f} s")
+    figure(f"learner SIGKILL right after a checkpoint: resumed at update {updates}, weights v{version}, "
+           f"{counters['accepted']} transitions; {crash.outage_s:.1f} s from the kill to the resumed learner's "
+           f"first stats")
 
 
 def test_resumed_learner_restores_the_replay_with_its_priorities(crash: CrashRun) -> None:

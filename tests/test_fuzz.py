@@ -48,7 +48,7 @@ DEADLINE_S = 60.0
 BLOCK = zenoh.CongestionControl.BLOCK  # the attacker waits rather than have Zenoh drop its samples silently
 GOOD = "fuzz-ok"
 BAD = "fuzz-bad"
-ROUNDS = 12
+ROUNDS = 20
 HOSTILE_PER_ROUND = 250
 VALID_PER_ROUND = 10
 BATCH = 8
@@ -130,9 +130,8 @@ class Hostile:
     def wrong_dtype(self) -> Message:
         message = self._batch()
         name = self._pick(list(ARRAY_FIELDS))
-        message[name] = {**message[name], "dtype": self._pick(["<f8", ">f4", "<f2", "<i4", ">i8", "|i1", "float32", "O", 4])}
-        if message[name]["dtype"] == ARRAY_FIELDS[name].wire_dtype:
-            message[name]["dtype"] = "<c8"
+        dtype = self._pick(["<f8", ">f4", "<f2", "<i4", ">i8", "|i1", "float32", "O", 4])
+        message[name] = {**message[name], "dtype": dtype}  # none of these is a schema dtype
         return f"transitions/{BAD}", pack(message), "dtype"
 
     def wrong_shape(self) -> Message:
@@ -193,12 +192,10 @@ class Hostile:
         field, value, reason = self._pick([
             ("seq", -1, "range"), ("seq", 2**64 - 1, "range"), ("seq", "7", "type"), ("seq", 1.5, "type"),
             ("policy_version", -5, "range"), ("policy_version", None, "type"), ("policy_version", True, "type"),
+            ("reward", [0.0, 1.0], "type"), ("obs", b"\x00" * 64, "type"),  # arrays that are not ndarray maps
         ])  # fmt: skip
         message = self._batch()
         message[field] = value
-        if self.rng.random() < 0.3:  # an array sent as a plain list instead of an ndarray map
-            field, reason = "reward", "type"
-            message = {**message, "seq": 0, "policy_version": 0, "reward": [0.0] * len(message["reward"]["data"])}
         return f"transitions/{BAD}", pack(message), reason
 
     def bad_actor_id(self) -> Message:
@@ -346,7 +343,8 @@ def test_hostile_flood_is_dropped_and_counted_and_valid_messages_all_get_through
     assert learner.link.dropped == 0, "the inbox overflowed: the test flooded faster than it drained"
     assert dict(learner.dropped) == {reason: expected.get(reason, 0) for reason in REASONS}
     assert stats["learner.dropped"] == sum(expected.values())
-    assert {k: v for k, v in stats.items() if k.startswith("dropped.")} == {f"dropped.{r}": n for r, n in expected.items()}
+    per_reason = {name: n for name, n in stats.items() if name.startswith("dropped.")}
+    assert per_reason == {f"dropped.{reason}": n for reason, n in expected.items()}
     # Every valid message was accepted, and nothing else reached replay or the log.
     assert learner.accepted == len(replay_rewards(learner, tmp_path)) == len(valid_seqs) * BATCH
     assert np.array_equal(np.sort(replay_rewards(learner, tmp_path)), np.sort(np.concatenate(valid_rewards)))
@@ -424,7 +422,8 @@ def hostile_weights(
     nan_state = {k: v.clone() for k, v in state_dict.items()}
     next(iter(nan_state.values())).view(-1)[0] = math.nan
     wrong_shapes = {k: torch.zeros(v.shape[0] + 1, *v.shape[1:]) if v.ndim else v for k, v in state_dict.items()}
-    other = DTQN(ModelConfig(d_model=32, n_heads=4)).state_dict()
+    other_cfg = ModelConfig(d_model=32)
+    other = DTQN(other_cfg).state_dict()
     return {
         "random bytes": rng.bytes(5000),
         "not a map": pack([1, 2, 3]),
@@ -443,7 +442,7 @@ def hostile_weights(
         "NaN weights": pack({**good, "state_dict": torch_bytes(nan_state)}),
         "missing tensors": pack({**good, "state_dict": torch_bytes(dict(list(state_dict.items())[:3]))}),
         "wrong tensor shapes": pack({**good, "state_dict": torch_bytes(wrong_shapes)}),
-        "another architecture": pack({**good, "model": model_to_dict(ModelConfig(d_model=32)), "state_dict": torch_bytes(other)}),
+        "another architecture": pack({**good, "model": model_to_dict(other_cfg), "state_dict": torch_bytes(other)}),
         "another history": pack({**good, "model": {**model, "history": 5}}),
         "unknown model field": pack({**good, "model": {**model, "layers_extra": 1}}),
         "model as a list": pack({**good, "model": [1, 2]}),
@@ -513,7 +512,7 @@ def test_hostile_weights_are_refused_and_the_actor_acts_on_with_the_previous(tmp
               f"0 applied, the actor kept acting with v1; valid v2 applied afterwards")
 
 
-@pytest.mark.timeout(10)
+@pytest.mark.timeout(8)
 @pytest.mark.xfail(strict=True, reason="a first weights payload may describe any network size: the actor builds "
                    "it before checking, so one message can stall it for minutes or exhaust memory; see "
                    "docs/reliability.md, finding F5")

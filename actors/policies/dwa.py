@@ -131,8 +131,8 @@ class DWAPolicy:
             safety_margin: extra gap (m) beyond the agent radius that counts as a collision in rollouts.
             command_limit: |u| bound as a multiple of v_max (see actors.policies._planning).
         """
-        if n_speeds < 2 or n_turns < 1 or horizon <= 0:
-            raise ValueError("need n_speeds >= 2, n_turns >= 1 and a positive horizon")
+        if n_speeds < 2 or n_turns < 1 or horizon <= 0 or clearance_cap <= 0 or max_turn_rate < 0:
+            raise ValueError("need n_speeds >= 2, n_turns >= 1, horizon and clearance_cap > 0, max_turn_rate >= 0")
         self.n_speeds, self.n_turns = n_speeds, n_turns
         self.horizon = horizon
         self.heading_time = heading_time

@@ -106,8 +106,10 @@ class MPPITracker:
             command_limit: |u| bound as a multiple of v_max (see actors.policies._planning).
             seed: base of the sampling generator (combined with the episode's seeds at reset).
         """
-        if horizon_steps < 1 or n_iterations < 1 or noise_std <= 0 or safe_gap <= 0:
-            raise ValueError("need horizon_steps >= 1, n_iterations >= 1, noise_std > 0 and safe_gap > 0")
+        if horizon_steps < 1 or n_iterations < 1 or n_samples < 2:
+            raise ValueError("need horizon_steps >= 1, n_iterations >= 1 and n_samples >= 2")
+        if noise_std <= 0 or temperature <= 0 or safe_gap <= 0:
+            raise ValueError("need noise_std, temperature and safe_gap > 0")
         self.n_samples = n_samples
         self.horizon_steps = horizon_steps
         self.n_iterations = n_iterations

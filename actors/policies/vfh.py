@@ -232,6 +232,10 @@ class VFHPlusPolicy:
         """
         if n_sectors < 8 or not 0 < s_max < n_sectors:
             raise ValueError(f"need n_sectors >= 8 and 0 < s_max < n_sectors, got {n_sectors}, {s_max}")
+        if window <= 0 or safety_distance < 0 or lookahead <= 0 or slowdown_density <= 0:
+            raise ValueError("need window, lookahead and slowdown_density > 0 and safety_distance >= 0")
+        if low_threshold > high_threshold or not 0 <= min_speed <= 1:
+            raise ValueError("need low_threshold <= high_threshold and 0 <= min_speed <= 1")
         self.n_sectors = n_sectors
         self.window = window
         self.safety_distance = safety_distance
