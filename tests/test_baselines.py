@@ -373,3 +373,4 @@ def test_mppi_tracker_heads_for_its_target_and_resets_on_a_new_world():
     # Handed a new world, it starts over: the same first command as a brand-new tracker there.
     fresh, twin = World(EMPTY, 0, 0), World(EMPTY, 0, 0)
     np.testing.assert_array_equal(tracker.command(fresh, fresh.goal), MPPITracker().command(twin, twin.goal))
+    assert tracker.world is fresh

@@ -386,7 +386,8 @@ def test_spawned_actors_exit_when_their_learner_is_killed(tmp_path: Path, proces
     def spawned() -> list[int]:
         return [pid for pid in child_pids(learner.pid) if b"actors" in cmdline(pid)]
 
-    wait_until(lambda: len(spawned()) == 1, "the spawned actor process", processes=processes)
+    wait_until(lambda: "joined" in processes.stderr("learner") and len(spawned()) == 1, "the spawned actor to join",
+               processes=processes)
     (actor,) = spawned()
     processes.orphans.append(actor)
     processes.signal("learner", signal.SIGKILL)

@@ -143,6 +143,7 @@ class DWAPolicy:
         self.command_limit = command_limit
 
     def reset(self, world: World) -> None:
+        """Bind the planner to the world's integrator, map and time step."""
         self.dynamics = Dynamics.of(world.cfg, self.command_limit)
         self.clearance = Clearance(world.obstacles, world.cfg.bounds)
         self.steps = max(1, round(self.horizon / world.cfg.dt))
@@ -189,6 +190,7 @@ class DWAPolicy:
         return speeds[best] * np.array([math.cos(angle), math.sin(angle)])
 
     def command(self, world: World) -> np.ndarray:
+        """The command that realizes `plan`'s velocity target."""
         vel = world.velocity
         target = self.plan(world.position, vel, world.goal, world.enemies, world.enemy_velocity, world.obstacle_edges)
         return self.dynamics.command(target, vel)

@@ -69,6 +69,7 @@ class GreedyPolicy:
         self.command_limit = command_limit
 
     def reset(self, world: World) -> None:
+        """Bind to the world's integrator and map; lay out the heading fan."""
         self.dynamics = Dynamics.of(world.cfg, self.command_limit)
         self.clearance = Clearance(world.obstacles, world.cfg.bounds)
         angles = 2 * np.pi * np.arange(self.n_headings) / self.n_headings
@@ -80,6 +81,7 @@ class GreedyPolicy:
         self.reach = length + self.radius + self.safe_gap
 
     def command(self, world: World) -> np.ndarray:
+        """The command toward the cheapest look-ahead point at v_max."""
         pos = world.position
         way = pos + self.offsets
         gap = self.clearance(way, pos, self.reach).min(axis=1) - self.radius

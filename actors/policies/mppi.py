@@ -1,4 +1,4 @@
-"""MPPI tracker (Williams et al., "Information-theoretic MPC", ICRA 2017 / T-RO 2018) on the shared integrator.
+"""MPPI tracker (Williams et al., information-theoretic MPC, ICRA 2017 and T-RO 2018) on the shared integrator.
 
 `MPPITracker.command(world, target)` drives toward any target (LSTM HL + MPC tracks its subgoals with it; it is
 also a `Tracker` for `actors.env.HavenNavEnv` by being callable); `MPPIPolicy` tracks the goal as a low-level
@@ -97,7 +97,7 @@ class MPPITracker:
             w_terminal: weight of the final rollout point's distance to the target.
             w_heading: weight of the mean angle (over pi) between each rollout velocity and the direction to
                 the target. Distance costs are flat to first order across the target direction, so without
-                this term the mean random-walks sideways (nav2's MPPI has the same kind of goal-angle critic).
+                this term the mean random-walks sideways (nav2's MPPI controller has a path-angle critic for this).
             w_exposure: weight of the fraction of rollout points seen by (predicted) enemies.
             w_obstacle: weight of the mean squared hinge max(0, 1 - gap / safe_gap)^2.
             collision_cost: added once for a rollout whose disc touches an obstacle or wall.
@@ -121,6 +121,11 @@ class MPPITracker:
         self.command_limit = command_limit
         self.seed = seed
         self._world: World | None = None
+
+    @property
+    def world(self) -> World | None:
+        """The world the tracker last drove (None before its first command or reset)."""
+        return self._world
 
     def reset(self, world: World) -> None:
         """Start of an episode; `command` also calls it by itself when handed a new world."""
@@ -212,7 +217,9 @@ class MPPIPolicy:
         self.tracker = MPPITracker(**tracker_kwargs)
 
     def reset(self, world: World) -> None:
+        """Start of an episode."""
         self.tracker.reset(world)
 
     def command(self, world: World) -> np.ndarray:
+        """The tracker's command toward the goal."""
         return self.tracker.command(world, world.goal)

@@ -251,6 +251,7 @@ class VFHPlusPolicy:
         self.command_limit = command_limit
 
     def reset(self, world: World) -> None:
+        """Lay out the map's boundary cells; forget the histogram's hysteresis and the previous direction."""
         self.dynamics = Dynamics.of(world.cfg, self.command_limit)
         self.samples = boundary_samples(world.obstacles, world.cfg.bounds, self.sample_spacing)
         self.enlarge = world.cfg.agent_radius + self.safety_distance
@@ -261,6 +262,7 @@ class VFHPlusPolicy:
         return (angle / (2 * math.pi) * self.n_sectors) % self.n_sectors
 
     def command(self, world: World) -> np.ndarray:
+        """The command toward the chosen VFH+ direction at the rule's speed."""
         n = self.n_sectors
         pos, vel, goal = world.position, world.velocity, world.goal
         heading = heading_of(vel, pos, goal)
