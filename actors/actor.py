@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import multiprocessing
 import os
 import signal
 import socket
@@ -230,6 +231,17 @@ def _actor_process(cfg: ActorConfig, index: int) -> None:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    parent = multiprocessing.parent_process()
+
+    def running() -> bool:
+        """Until stopped, or orphaned: a launcher that died (even by SIGKILL) takes its actors with it, so a
+        restarted launcher never finds a second actor under the same id."""
+        if stop.is_set():
+            return False
+        if parent is not None:  # a child of `--num N`: watch the launching actor process
+            return parent.is_alive()
+        return not (cfg.parent_pid and os.getppid() != cfg.parent_pid)
+
     session = open_session(cfg.zenoh, "actor")
     actor_id = default_actor_id(index, cfg.actor_id) + ("-eval" if cfg.evaluator else "")
     link = ZenohActorLink(session, Keys(cfg.zenoh.namespace), actor_id)
@@ -237,17 +249,20 @@ def _actor_process(cfg: ActorConfig, index: int) -> None:
         if cfg.evaluator:
             evaluator = Evaluator(cfg, link, actor_id)
             link.fetch_latest()
-            while not (stop.is_set() or link.learner_alive()):
+            while running() and not link.learner_alive():
                 stop.wait(0.5)
             evaluator.run_baseline()
-            while not stop.is_set():
-                if evaluator.run_round():
-                    log.info("evaluator %s: round %d done with weights v%d", actor_id, evaluator.rounds, evaluator.client.version)
-                stop.wait(cfg.eval_minutes * 60)
+            next_round = 0.0
+            while running():
+                if time.monotonic() >= next_round:
+                    next_round = time.monotonic() + cfg.eval_minutes * 60
+                    if evaluator.run_round():
+                        log.info("evaluator %s: round %d done with weights v%d", actor_id, evaluator.rounds, evaluator.client.version)
+                stop.wait(1.0)
             return
         actor = Actor(cfg, index, link, actor_id)
         last = time.monotonic()
-        while not stop.is_set():
+        while running():
             actor.step()
             if time.monotonic() - last > 30:
                 last = time.monotonic()

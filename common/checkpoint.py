@@ -7,6 +7,7 @@ nothing in a checkpoint is unpickled as code.
 
 from __future__ import annotations
 
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +22,15 @@ class CheckpointError(ValueError):
     """A checkpoint that is missing, truncated, corrupt or of another format."""
 
 
+def verify_zip(source) -> None:
+    """torch files are zip archives, but torch.load does not check their CRCs: a flipped bit would load
+    silently. Raises ValueError (or zipfile.BadZipFile) on any damaged member."""
+    with zipfile.ZipFile(source) as archive:
+        bad = archive.testzip()
+    if bad is not None:
+        raise ValueError(f"damaged member {bad}")
+
+
 def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
     with atomic_write(path) as f:
         torch.save({"format": FORMAT, **state}, f)
@@ -31,6 +41,7 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     if not path.exists():
         raise CheckpointError(f"no checkpoint at {path}")
     try:
+        verify_zip(path)
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for truncated or hostile files
         raise CheckpointError(f"{path} is not a readable checkpoint ({type(exc).__name__}: {exc})") from None

@@ -305,6 +305,8 @@ class ActorConfig:
     """Validation map seeds [start, stop): never used for training nor by the final protocol (0..99)."""
     eval_minutes: float = 3.0
     """Evaluator: minutes between evaluation rounds."""
+    parent_pid: int = 0
+    """Training: exit when the process with this pid (the launcher, e.g. the learner) is gone; 0 = no check."""
     env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
     """The environment (evaluation defaults; training widens the counts as above)."""
     zenoh: ZenohConfig = dataclasses.field(default_factory=ZenohConfig)

@@ -177,8 +177,9 @@ class ZenohLearnerLink:
         self._events: deque[tuple[str, bool]] = deque()
         self._events_lock = threading.Lock()
         self._latest: bytes | None = None
-        block = zenoh.CongestionControl.BLOCK
-        self._weights_pub = session.declare_publisher(keys.weights, congestion_control=block)
+        # Weights are superseded by the next version (late joiners ask weights/latest): never let a frozen
+        # actor's full queue block the learner on them.
+        self._weights_pub = session.declare_publisher(keys.weights, congestion_control=zenoh.CongestionControl.DROP)
         self._stats_pub = session.declare_publisher(keys.stats_learner)
         self._subs = [
             session.declare_subscriber(keys.transitions_all, lambda s: self.transitions.put(str(s.key_expr), s.payload.to_bytes())),

@@ -378,6 +378,11 @@ def _validate_config(cfg: ModelConfig) -> None:
         raise ValueError(f"unknown ModelConfig.arch {cfg.arch!r}; known: {', '.join(ARCH_TAGS)}")
     if min(cfg.n_features, cfg.history, cfg.d_model, cfg.n_layers, cfg.n_heads, cfg.dim_feedforward) < 1:
         raise ValueError(f"model sizes must be positive: {cfg}")
+    # A weights message describes the network an actor builds: bound it, so no payload can stall one.
+    limits = {"history": 64, "d_model": 1024, "n_heads": 64, "n_layers": 16, "dim_feedforward": 8192, "n_features": 256}
+    too_big = {name: getattr(cfg, name) for name, top in limits.items() if getattr(cfg, name) > top}
+    if too_big:
+        raise ValueError(f"model sizes beyond the supported limits {limits}: {too_big}")
     if cfg.arch == "dtqn" and cfg.d_model % cfg.n_heads:
         raise ValueError(f"d_model ({cfg.d_model}) must be divisible by n_heads ({cfg.n_heads})")
     if not 0.0 <= cfg.dropout < 1.0:

@@ -597,6 +597,8 @@ def decode_weights(
     """
     import torch  # lazily, as in encode_weights
 
+    from common.checkpoint import verify_zip
+
     message = _unpack(payload, max_bytes)
     version = _uint(_require(message, "version"), "version")
     model = _check_model(_require(message, "model"))
@@ -604,6 +606,7 @@ def decode_weights(
     if not isinstance(blob, bytes):
         raise WireError("type", f"state_dict must be bin, got {type(blob).__name__}")
     try:
+        verify_zip(io.BytesIO(blob))
         state_dict = torch.load(io.BytesIO(blob), map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for truncated or hostile files
         raise WireError("weights", f"state_dict does not load: {type(exc).__name__}: {exc}") from None

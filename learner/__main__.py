@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 import signal
 import subprocess
 import sys
@@ -35,7 +36,7 @@ class SpawnedProcesses:
 
     def __init__(self, run_dir: Path, cfg: LearnerConfig):
         self.commands: list[list[str]] = []
-        actor = dataclasses.replace(cfg.actor, zenoh=cfg.zenoh, num=cfg.spawn_actors, seed=cfg.seed + 1)
+        actor = dataclasses.replace(cfg.actor, zenoh=cfg.zenoh, num=cfg.spawn_actors, seed=cfg.seed + 1, parent_pid=os.getpid())
         path = run_dir / "actors.toml"
         path.write_text(tomli_w.dumps(to_dict(actor)))
         self.commands.append([sys.executable, "-m", "actors", "--config", str(path)])
@@ -117,10 +118,12 @@ def run(cfg: LearnerConfig, stop: threading.Event) -> Learner:
         session = open_session(cfg.zenoh, "learner")
         link = ZenohLearnerLink(session, Keys(cfg.zenoh.namespace))
     learner = Learner(cfg, link, run_dir, recorder, metrics)
+    started = False  # a failed --resume must not overwrite the checkpoint it could not read
     try:
         if cfg.resume:
             learner.restore()
         learner.publish_weights()
+        started = True
         if cfg.serial:
             # The one place both sides meet in one process: the same Actor class, over a LocalLink.
             from actors.actor import Actor
@@ -156,8 +159,9 @@ def run(cfg: LearnerConfig, stop: threading.Event) -> Learner:
     finally:
         if spawned is not None:
             spawned.stop()
-        learner.checkpoint()
-        print(progress_line(learner.report(), learner, cfg), flush=True)
+        if started:
+            learner.checkpoint()
+            print(progress_line(learner.report(), learner, cfg), flush=True)
         if recorder is not None:
             recorder.close()
         metrics.close()

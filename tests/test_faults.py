@@ -325,8 +325,6 @@ def test_frozen_or_killed_actor_is_noticed_training_goes_on_and_its_restart_is_a
         )
 
 
-@pytest.mark.xfail(strict=True, reason="the weights publisher blocks (CongestionControl.BLOCK) on a frozen actor's "
-                   "full TCP window until Zenoh closes that link: see docs/reliability.md, finding F1")
 def test_a_frozen_actor_does_not_hold_up_the_weights_broadcast(tmp_path: Path, processes: Processes) -> None:
     zcfg = loopback("frozen")
     with learner_over_zenoh(small_config(tmp_path, zenoh=zcfg), tmp_path) as learner:
@@ -348,8 +346,6 @@ def test_a_frozen_actor_does_not_hold_up_the_weights_broadcast(tmp_path: Path, p
         assert ("frozen-0", False) not in events, "the learner cut the frozen actor off instead of moving on"
 
 
-@pytest.mark.xfail(strict=True, reason="`python -m actors --num N` children outlive a SIGKILLed launcher: see "
-                   "docs/reliability.md, finding F2")
 def test_actor_children_exit_when_their_launcher_is_killed(tmp_path: Path, processes: Processes) -> None:
     zcfg = loopback("orphans")
     session = open_session(zcfg, "learner")
@@ -375,9 +371,6 @@ def test_actor_children_exit_when_their_launcher_is_killed(tmp_path: Path, proce
         session.close()
 
 
-@pytest.mark.xfail(strict=True, reason="`python -m learner --spawn-actors N` leaves its actor processes running when "
-                   "it is SIGKILLed, and a resumed learner starts a second set under the same ids: see "
-                   "docs/reliability.md, finding F2")
 def test_spawned_actors_exit_when_their_learner_is_killed(tmp_path: Path, processes: Processes) -> None:
     zcfg = loopback("spawned")
     command = learner_command(tmp_path / "run", zcfg, "--spawn-actors", "1", "--no-evaluator")
@@ -502,8 +495,6 @@ def test_truncated_weights_are_refused_and_the_actor_acts_on_with_the_previous(t
         keeps_acting_with_v1(actor)
 
 
-@pytest.mark.xfail(strict=True, reason="torch.load does not check the zip CRCs of a state_dict: a flipped bit loads "
-                   "as silently different weights; see docs/reliability.md, finding F3")
 def test_bit_flipped_weights_are_refused(tmp_path: Path) -> None:
     with actor_with_weights(tmp_path) as (actor, learner, good):
         message = msgpack.unpackb(good)
@@ -553,19 +544,13 @@ def corrupt_resumes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple
     return results
 
 
-BIT_FLIP_RESUMES = pytest.mark.xfail(strict=True, reason="torch.load does not check the zip CRCs of a checkpoint: a "
-                                     "flipped bit resumes silently; see docs/reliability.md, finding F3")
-
-
-@pytest.mark.parametrize("damage", ["truncated", pytest.param("bit-flipped", marks=BIT_FLIP_RESUMES)])
+@pytest.mark.parametrize("damage", ["truncated", "bit-flipped"])
 def test_damaged_checkpoint_makes_resume_fail_with_a_clear_error(corrupt_resumes, damage: str) -> None:
     code, err, _, _ = corrupt_resumes[damage]
     assert code == 2
     assert "error:" in err and "checkpoint.pt" in err and "Traceback" not in err
 
 
-@pytest.mark.xfail(strict=True, reason="run() checkpoints in its `finally` even when restore() failed, overwriting "
-                   "checkpoint.pt and replay.npz with a fresh run: see docs/reliability.md, finding F4")
 def test_a_failed_resume_leaves_checkpoint_and_replay_untouched(corrupt_resumes) -> None:
     _, _, before, after = corrupt_resumes["truncated"]
     assert after == before

@@ -513,9 +513,6 @@ def test_hostile_weights_are_refused_and_the_actor_acts_on_with_the_previous(tmp
 
 
 @pytest.mark.timeout(8)
-@pytest.mark.xfail(strict=True, reason="a first weights payload may describe any network size: the actor builds "
-                   "it before checking, so one message can stall it for minutes or exhaust memory; see "
-                   "docs/reliability.md, finding F5")
 def test_a_first_weights_payload_describing_a_huge_network_is_refused_before_building_it(tmp_path: Path) -> None:
     zcfg = ZenohConfig(namespace=f"haven/fuzz-huge-{os.getpid()}", endpoint=free_tcp_endpoint())
     keys = Keys(zcfg.namespace)
