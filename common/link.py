@@ -19,6 +19,8 @@ from common.wire import Keys
 
 MAX_PENDING = 4096
 """Transition payloads (batches) a learner end holds before the oldest is dropped and counted."""
+MAX_PENDING_BYTES = 256 * 2**20
+"""... and the bytes it holds: payloads can be up to ~14 MB each, so a count alone does not bound memory."""
 
 
 class _Mailbox:
@@ -39,25 +41,33 @@ class _Mailbox:
 
 
 class _Inbox:
-    """A bounded FIFO of (actor id or key, payload); overflow drops the oldest and counts it."""
+    """A FIFO of (actor id or key, payload) bounded in count and bytes; overflow drops the oldest, counted."""
 
-    def __init__(self, maxlen: int) -> None:
+    def __init__(self, maxlen: int, max_bytes: int = MAX_PENDING_BYTES) -> None:
         self._items: deque[tuple[str, bytes]] = deque()
         self._maxlen = maxlen
+        self._max_bytes = max_bytes
+        self._bytes = 0
         self._lock = threading.Lock()
         self.dropped = 0
 
     def put(self, key: str, payload: bytes) -> None:
         with self._lock:
-            if len(self._items) >= self._maxlen:
-                self._items.popleft()
-                self.dropped += 1
             self._items.append((key, payload))
+            self._bytes += len(payload)
+            while len(self._items) > self._maxlen or (self._bytes > self._max_bytes and len(self._items) > 1):
+                self._bytes -= len(self._items.popleft()[1])
+                self.dropped += 1
 
     def take(self, limit: int) -> list[tuple[str, bytes]]:
         with self._lock:
-            n = min(limit, len(self._items))
-            return [self._items.popleft() for _ in range(n)]
+            out = [self._items.popleft() for _ in range(min(limit, len(self._items)))]
+            self._bytes -= sum(len(payload) for _, payload in out)
+            return out
+
+    @property
+    def bytes(self) -> int:
+        return self._bytes
 
     def __len__(self) -> int:
         return len(self._items)
@@ -66,9 +76,9 @@ class _Inbox:
 class LocalLink:
     """Serial mode: one actor end and one learner end in the same process."""
 
-    def __init__(self, max_pending: int = MAX_PENDING) -> None:
-        self.transitions = _Inbox(max_pending)
-        self.episodes = _Inbox(max_pending)
+    def __init__(self, max_pending: int = MAX_PENDING, max_bytes: int = MAX_PENDING_BYTES) -> None:
+        self.transitions = _Inbox(max_pending, max_bytes)
+        self.episodes = _Inbox(max_pending, max_bytes)
         self._weights = _Mailbox()
         self._latest: bytes | None = None
         self._events: deque[tuple[str, bool]] = deque()
