@@ -42,6 +42,11 @@ def episode_seeds(rng: np.random.Generator, map_seeds: Sequence[int] | None, opt
     return map_seed, int(options.get("episode_seed", rng.integers(2**31)))
 
 
+def episode_metrics(world: World, episode_return: float, decisions: int) -> dict[str, float]:
+    """The world's SPEC section 5 metrics plus the episode's return and decision count."""
+    return {**world.metrics(), "return": episode_return, "decisions": float(decisions)}
+
+
 class HavenNavEnv(gym.Env):
     """Subgoal selection in the HAVEN world.
 
@@ -216,11 +221,7 @@ class HavenNavEnv(gym.Env):
         }
 
     def episode_metrics(self) -> dict[str, float]:
-        """The world's SPEC section 5 metrics plus return and decision count."""
-        m = self.world.metrics()
-        m["return"] = self.episode_return
-        m["decisions"] = float(self.decisions)
-        return m
+        return episode_metrics(self.world, self.episode_return, self.decisions)
 
 
 gym.register(id="HavenNav-v0", entry_point="actors.env:HavenNavEnv")

@@ -44,7 +44,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from actors.env import FEATURE_BOUND, REWARD_TERMS, HavenNavEnv, episode_seeds
+from actors.env import FEATURE_BOUND, REWARD_TERMS, HavenNavEnv, episode_metrics, episode_seeds
 from actors.world import World
 from common.config import EnvConfig
 from common.features import N_FEATURES, NO_ENEMY_DISTANCE, History
@@ -287,11 +287,7 @@ class HeadingNavEnv(gym.Env):
         }
 
     def episode_metrics(self) -> dict[str, float]:
-        """The world's SPEC section 5 metrics plus return and decision count."""
-        m = self.world.metrics()
-        m["return"] = self.episode_return
-        m["decisions"] = float(self.decisions)
-        return m
+        return episode_metrics(self.world, self.episode_return, self.decisions)
 
 
 def make_env(policy: str, config: EnvConfig, map_seeds: Sequence[int] | None = None) -> gym.Env:

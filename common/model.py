@@ -37,13 +37,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from common.config import ModelConfig
+from common.features import FEATURE_NAMES
 
-FEATURE_NAMES: tuple[str, ...] = (
-    "x", "y", "vx", "vy", "gx-x", "gy-y", "d_goal",
-    "cx", "cy", "cx-x", "cy-y", "d_cand",
-    "n_enemy", "d_min_enemy", "n_vis", "seen",
-)  # fmt: skip
-"""The 16 per-candidate features, in the SPEC's order."""
 
 # Workspace [-5, 15]^2 (centre 5, half-width 10), speeds <= 1 m/s, displacements within +-20 m, distances
 # <= ~28 m, enemy counts <= ~10: each normalized feature then lies roughly in [-2, 3].
