@@ -327,6 +327,9 @@ class LearnerConfig:
     """Stop cleanly (checkpoint written, log finalized) after this many minutes; 0 = no limit."""
     max_updates: int = 0
     """Stop cleanly after this many updates; 0 = no limit."""
+    max_episodes: int = 0
+    """Stop cleanly once actors have finished this many training episodes (a budget in episodes, the
+    paper's unit for its learned baselines); 0 = no limit."""
     resume: bool = False
     """Continue from run_dir's last checkpoint (model, target, optimizer, counters, schedules)."""
     save_replay: bool = False

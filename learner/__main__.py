@@ -23,6 +23,7 @@ import torch
 from common.checkpoint import CheckpointError
 from common.config import ConfigError, LearnerConfig, parse_cli, to_dict
 from common.runinfo import write_run_record
+from common.zenoh_session import ZenohSessionError, open_session
 from learner.learner import Learner
 from learner.metrics import MetricsSink, plot_learning_curve
 
@@ -113,7 +114,6 @@ def run(cfg: LearnerConfig, stop: threading.Event) -> Learner:
     else:
         from common.link import ZenohLearnerLink
         from common.wire import Keys
-        from common.zenoh_session import open_session
 
         session = open_session(cfg.zenoh, "learner")
         link = ZenohLearnerLink(session, Keys(cfg.zenoh.namespace))
@@ -151,8 +151,11 @@ def run(cfg: LearnerConfig, stop: threading.Event) -> Learner:
                 learner.checkpoint()
             if (cfg.max_minutes and learner.wall_minutes() >= cfg.max_minutes) or (
                 cfg.max_updates and learner.dqn.updates >= cfg.max_updates
-            ):
-                log.info("limit reached (%.1f min, %d updates): stopping", learner.wall_minutes(), learner.dqn.updates)
+            ) or (cfg.max_episodes and learner.episodes >= cfg.max_episodes):
+                log.info(
+                    "limit reached (%.1f min, %d updates, %d episodes): stopping",
+                    learner.wall_minutes(), learner.dqn.updates, learner.episodes,
+                )
                 break
             if not ingested and not updated and actor is None:
                 stop.wait(0.005)  # idle: nothing arrived and the limiter holds updates back
@@ -187,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(sig, lambda *_: stop.set())
     try:
         run(cfg, stop)
-    except (ConfigError, CheckpointError) as exc:
+    except (ConfigError, CheckpointError, ZenohSessionError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     return 0

@@ -60,6 +60,7 @@ class Learner:
         self.accepted = 0
         self.dropped: collections.Counter[str] = collections.Counter({r: 0 for r in REASONS})
         self.episodes = 0
+        self.checkpoints_written = 0
         self.recent: collections.deque[dict[str, Any]] = collections.deque(maxlen=RECENT_EPISODES)
         self.incarnations: dict[str, str] = {}
         self.alive: set[str] = set()
@@ -248,6 +249,13 @@ class Learner:
         return self.run_dir / "checkpoint.pt"
 
     def checkpoint(self) -> None:
+        """Write checkpoint.pt and, with --save-replay, the replay it names, as one atomic pair.
+
+        The replay goes to a fresh `replay-<n>.npz` first and checkpoint.pt, which names it, replaces the old
+        one second: a crash at any point leaves the previous checkpoint and the replay it names intact. Older
+        replay files are removed only once the new checkpoint is in place.
+        """
+        self.checkpoints_written += 1
         state = {
             "dqn": self.dqn.state_dict(),
             "weights_version": self.weights_version,
@@ -259,12 +267,19 @@ class Learner:
                 "limiter_inserts": self.limiter.inserts,
                 "limiter_samples": self.limiter.samples,
                 "replay_sample_calls": self.replay.sample_calls,
+                "checkpoints_written": self.checkpoints_written,
             },
+            "replay_file": None,
             "config": to_dict(self.cfg),
         }
         if self.cfg.save_replay:
-            self.replay.save(self.run_dir / "replay.npz")
+            state["replay_file"] = f"replay-{self.checkpoints_written:06d}.npz"
+            self.replay.save(self.run_dir / state["replay_file"])
         save_checkpoint(self.checkpoint_path, state)
+        if self.cfg.save_replay:
+            for old in self.run_dir.glob("replay-*.npz"):
+                if old.name != state["replay_file"]:
+                    old.unlink(missing_ok=True)
 
     def restore(self) -> None:
         """Load the last checkpoint (and the replay with --save-replay); raises CheckpointError."""
@@ -279,14 +294,19 @@ class Learner:
         self.accepted = int(counters["accepted"])
         self.episodes = int(counters["episodes"])
         self.elapsed_before = float(counters["minutes"]) * 60.0
-        replay_file = self.run_dir / "replay.npz"
-        if self.cfg.save_replay and replay_file.exists():
+        self.checkpoints_written = int(counters.get("checkpoints_written", 0))
+        replay_name = state.get("replay_file")
+        if self.cfg.save_replay and replay_name is None:
+            log.warning("the checkpoint was written without --save-replay; starting with an empty buffer")
+        elif self.cfg.save_replay:
+            if Path(replay_name).name != replay_name:
+                raise CheckpointError(f"{self.checkpoint_path} names a replay file outside the run dir: {replay_name!r}")
             try:
-                self.replay = PrioritizedReplay.load(replay_file, self.cfg.replay, self.fields)
+                self.replay = PrioritizedReplay.load(self.run_dir / replay_name, self.cfg.replay, self.fields)
                 self.limiter.on_insert(int(counters["limiter_inserts"]))
                 self.limiter.on_sample(int(counters["limiter_samples"]))
-                log.info("restored %d replay transitions", len(self.replay))
-            except ReplayFileError as exc:
+                log.info("restored %d replay transitions from %s", len(self.replay), replay_name)
+            except (ReplayFileError, FileNotFoundError) as exc:
                 log.warning("replay not restored (%s); starting with an empty buffer", exc)
         # Beta keeps annealing from where it was, even with a fresh buffer.
         self.replay.sample_calls = int(counters["replay_sample_calls"])

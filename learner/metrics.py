@@ -74,7 +74,8 @@ def plot_learning_curve(run_dir: str | Path, out: str | Path | None = None) -> P
     ax2.set(xlabel="wall-clock minutes", ylabel="exposure (s)")
     for ax in (ax1, ax2):
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        if ax.get_legend_handles_labels()[0]:  # a run stopped before its first episode has nothing to plot
+            ax.legend(fontsize=7)
     fig.tight_layout()
     out = Path(out) if out else Path(run_dir) / "learning_curve.png"
     fig.savefig(out)

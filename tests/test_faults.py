@@ -526,12 +526,13 @@ def corrupt_resumes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple
     learner.checkpoint()
     raw = (base / "checkpoint.pt").read_bytes()
     damaged = {"truncated": raw[: len(raw) // 2], "bit-flipped": flip_low_mantissa_byte(raw)}
+    replay_name = load_checkpoint(base / "checkpoint.pt")["replay_file"]
     runs = {}
     for name, content in damaged.items():
         run_dir = tmp_path_factory.mktemp(name)
-        shutil.copy(base / "replay.npz", run_dir / "replay.npz")
+        shutil.copy(base / replay_name, run_dir / replay_name)
         (run_dir / "checkpoint.pt").write_bytes(content)
-        before = {f: sha256(run_dir / f) for f in ("checkpoint.pt", "replay.npz")}
+        before = {f: sha256(run_dir / f) for f in ("checkpoint.pt", replay_name)}
         command = [sys.executable, "-m", "learner", "--run-dir", str(run_dir), "--resume", "--serial", "--save-replay",
                    "--max-updates", "1", "--replay.capacity", "5000", "--replay.min-size", "64"]
         proc = subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -556,6 +557,37 @@ def test_a_failed_resume_leaves_checkpoint_and_replay_untouched(corrupt_resumes)
     assert after == before
 
 
+def test_a_crash_between_the_replay_and_the_checkpoint_write_resumes_from_the_previous_pair(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    cfg = small_config(tmp_path, save_replay=True)
+    link, rng = LocalLink(), np.random.default_rng(0)
+    learner = Learner(cfg, link, tmp_path)
+
+    def receive(seq: int) -> None:
+        link.put_transitions("seed-0", encode_transitions(synthetic_transitions(rng, batch=32, actor="seed-0", seq=seq)))
+        learner.ingest()
+
+    receive(0)
+    learner.checkpoint()
+    receive(1)
+
+    def die_before_replacing_the_checkpoint(*_) -> None:
+        raise SystemExit("killed between the two writes")
+
+    monkeypatch.setattr("learner.learner.save_checkpoint", die_before_replacing_the_checkpoint)
+    with pytest.raises(SystemExit):
+        learner.checkpoint()  # the replay file is written, the process "dies" before checkpoint.pt is replaced
+    monkeypatch.undo()
+    assert sorted(p.name for p in tmp_path.glob("replay-*.npz")) == ["replay-000001.npz", "replay-000002.npz"]
+    resumed = Learner(cfg, LocalLink(), tmp_path)
+    resumed.restore()
+    assert len(resumed.replay) == resumed.replay.inserted == resumed.accepted == 32, "the pair, not the newer replay"
+    resumed.checkpoint()
+    assert [p.name for p in tmp_path.glob("replay-*.npz")] == ["replay-000002.npz"], "the orphan is replaced"
+    assert load_checkpoint(tmp_path / "checkpoint.pt")["replay_file"] == "replay-000002.npz"
+
+
 # --------------------------------------------------------------------------------------- learner crash
 
 
@@ -566,7 +598,7 @@ class CrashRun:
     cfg: LearnerConfig
     run_dir: Path
     snapshot: Path
-    """checkpoint.pt and replay.npz as they were at the kill."""
+    """checkpoint.pt and the replay file it names, as they were at the kill."""
     killed_log: Path
     """The killed learner's MCAP file, never finalized."""
     resumed_logs: list[Path]
@@ -599,14 +631,15 @@ def crash(tmp_path_factory: pytest.TempPathFactory) -> Iterator[CrashRun]:
         ckpt = run_dir / "checkpoint.pt"
         wait_until(lambda: stats.latest().get("learner.updates", 0) >= 20 and ckpt.exists(), "updates and a checkpoint",
                    processes=processes)
-        # Kill right after a checkpoint lands: the next is seconds away, so checkpoint.pt and replay.npz match.
-        mtime = ckpt.stat().st_mtime_ns
-        wait_until(lambda: ckpt.stat().st_mtime_ns != mtime, "the next checkpoint", processes=processes)
+        # Checkpoints come every 3 s and take a while with the replay: kill at whatever moment this is, even
+        # between writing the replay file and the checkpoint that names it.
+        time.sleep(1.3)
         processes.signal("learner", signal.SIGKILL)
         processes.wait("learner")
         killed_at = time.monotonic()
-        for name in ("checkpoint.pt", "replay.npz"):
-            shutil.copy(run_dir / name, snapshot / name)
+        shutil.copy(ckpt, snapshot / "checkpoint.pt")
+        replay_name = load_checkpoint(ckpt)["replay_file"]
+        shutil.copy(run_dir / replay_name, snapshot / replay_name)
         (killed_log,) = sorted((run_dir / "log").glob("log-*.mcap"))
         time.sleep(2.0)  # the actor goes on alone for a while
         checkpoint = load_checkpoint(snapshot / "checkpoint.pt")
@@ -663,17 +696,20 @@ def test_resumed_learner_continues_model_optimizer_and_counters_from_the_last_ch
 
 
 def test_resumed_learner_restores_the_replay_with_its_priorities(crash: CrashRun) -> None:
-    saved = np.load(crash.snapshot / "replay.npz")
+    killed = load_checkpoint(crash.snapshot / "checkpoint.pt")
+    saved = np.load(crash.snapshot / killed["replay_file"])
+    assert json.loads(str(saved["meta"][()]))["inserted"] == killed["counters"]["accepted"], "one atomic pair"
     size = len(saved["priorities"])
-    assert f"restored {size} replay transitions" in crash.resumed_stderr
+    assert f"restored {size} replay transitions from {killed['replay_file']}" in crash.resumed_stderr
     assert crash.first_stats_resumed["learner.replay_size"] >= size
-    final = np.load(crash.run_dir / "replay.npz")
+    final_checkpoint = load_checkpoint(crash.run_dir / "checkpoint.pt")
+    final = np.load(crash.run_dir / final_checkpoint["replay_file"])
     items = [key for key in saved.files if key.startswith("item/")]
     assert len(items) == 11
     for key in items:
         assert np.array_equal(final[key][:size], saved[key]), key
-    final_counters = load_checkpoint(crash.run_dir / "checkpoint.pt")["counters"]
-    assert json.loads(str(final["meta"][()]))["inserted"] == final_counters["accepted"]
+    assert json.loads(str(final["meta"][()]))["inserted"] == final_checkpoint["counters"]["accepted"]
+    assert [p.name for p in crash.run_dir.glob("replay-*.npz")] == [final_checkpoint["replay_file"]], "older ones gone"
     restored = Learner(crash.cfg, LocalLink(), crash.snapshot)
     restored.restore()
     assert np.array_equal(restored.replay.priorities[:size], saved["priorities"])

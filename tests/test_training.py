@@ -4,6 +4,7 @@ MCAP log and checkpoints of a run, resume."""
 from __future__ import annotations
 
 import dataclasses
+import socket
 import threading
 import time
 
@@ -11,11 +12,12 @@ import numpy as np
 import pytest
 
 from actors.actor import Actor, Evaluator, epsilon_at
-from common.checkpoint import CheckpointError, load_dtqn
+from common.checkpoint import CheckpointError, load_checkpoint, load_dtqn
 from common.config import ActorConfig, EnvConfig, LearnerConfig, ReplayConfig, WorldConfig, ZenohConfig
 from common.link import LocalLink, ZenohActorLink, ZenohLearnerLink
 from common.wire import Keys
 from common.zenoh_session import free_tcp_endpoint, open_session, wait_for_peer
+from learner.__main__ import main as learner_main
 from learner.__main__ import run
 from learner.learner import Learner
 from learner.log import iter_log
@@ -111,6 +113,23 @@ def test_serial_run_writes_checkpoint_log_metrics_and_resumes(tmp_path):
     assert resumed.dqn.updates == 45
     assert resumed.weights_version > first.weights_version
     assert resumed.replay.sample_calls >= first.replay.sample_calls
+
+
+def test_serial_run_stops_at_its_episode_budget(tmp_path):
+    cfg = small_config(tmp_path / "run", serial=True, max_episodes=3)
+    learner = run(cfg, threading.Event())
+    assert 3 <= learner.episodes <= 4  # checked once per loop pass, and a pass may end one more episode
+    assert load_checkpoint(tmp_path / "run" / "checkpoint.pt")["counters"]["episodes"] == learner.episodes
+
+
+def test_a_busy_listen_port_is_a_clear_error_not_a_traceback(tmp_path, capsys):
+    endpoint = free_tcp_endpoint()
+    host, port = endpoint.removeprefix("tcp/").rsplit(":", 1)
+    with socket.create_server((host, int(port))):  # another program holds the port
+        code = learner_main(["--run-dir", str(tmp_path / "run"), "--endpoint", endpoint, "--max-minutes", "0.05"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.startswith("error: cannot open the Zenoh session for role 'learner'") and "Address already in use" in err
 
 
 def test_corrupt_checkpoint_is_refused_with_a_clear_error(tmp_path):
