@@ -73,9 +73,10 @@ def episode_summary(
         "time_to_goal": m["time_to_goal"] if success else None,
         "exposure": m["exposure"],
         "min_clearance": m["min_clearance"],
-        "return": m["return"],
+        # Low-level methods (baselines, lstm) have no SMDP decisions, so no return or decision count.
+        "return": m.get("return", 0.0),
         "steps": int(m["steps"]),
-        "decisions": int(m["decisions"]),
+        "decisions": int(m.get("decisions", 0)),
     }
 
 
@@ -197,7 +198,6 @@ class Evaluator:
         sent = []
         for map_seed in range(*self.cfg.eval_maps):
             m = run_episode(policy, False, self.cfg.env, map_seed, 0)
-            m = {**m, "return": 0.0, "decisions": 0.0}
             summary = episode_summary(self.actor_id, 0, map_seed, 0, 0, 0.0, m, "pf-fov")
             self.link.put_episode(self.actor_id, encode_episode(summary))
             sent.append(summary)

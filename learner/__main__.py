@@ -29,7 +29,12 @@ from learner.metrics import MetricsSink, plot_learning_curve
 
 log = logging.getLogger("learner")
 MAX_RESTARTS = 20
-"""A spawned actor process that dies is restarted (new incarnation) up to this many times in a run."""
+"""Spawned processes that die are restarted (new incarnations) up to this many times in a run, in all; then
+a dead evaluator is left dead and dead actors stop the run."""
+
+
+class SpawnError(RuntimeError):
+    """The spawned actors keep dying: training cannot go on (the final checkpoint is still written)."""
 
 
 class SpawnedProcesses:
@@ -47,13 +52,23 @@ class SpawnedProcesses:
             self.commands.append([sys.executable, "-m", "actors", "--config", str(path)])
         self.procs = [subprocess.Popen(cmd) for cmd in self.commands]
         self.restarts = 0
+        self.given_up: set[int] = set()
 
     def watch(self) -> None:
         for i, proc in enumerate(self.procs):
-            if proc.poll() is not None and self.restarts < MAX_RESTARTS:
+            if proc.poll() is None or i in self.given_up:
+                continue
+            if self.restarts < MAX_RESTARTS:
                 self.restarts += 1
                 log.warning("spawned process %s exited with %s; restarting (%d)", self.commands[i][-1], proc.returncode, self.restarts)
                 self.procs[i] = subprocess.Popen(self.commands[i])
+            elif i == 0:
+                raise SpawnError(f"the spawned actors ({self.commands[0][-1]}) exited with {proc.returncode} after "
+                                 f"{MAX_RESTARTS} restarts; their stderr above says why")
+            else:
+                self.given_up.add(i)
+                log.error("spawned evaluator %s exited with %s; %d restarts used up, training on without it",
+                          self.commands[i][-1], proc.returncode, MAX_RESTARTS)
 
     def stop(self) -> None:
         for proc in self.procs:
@@ -190,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(sig, lambda *_: stop.set())
     try:
         run(cfg, stop)
-    except (ConfigError, CheckpointError, ZenohSessionError) as exc:
+    except (ConfigError, CheckpointError, ZenohSessionError, SpawnError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     return 0

@@ -16,6 +16,7 @@ import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
 
+from actors.actor import Evaluator
 from actors.adder import SMDPAdder
 from actors.env import HavenNavEnv
 from actors.heading_env import (
@@ -69,8 +70,6 @@ from learner.log import McapRecorder
 
 C, F = 9, 16
 FAST_WORLD = WorldConfig(max_steps=80)
-WIRED = "arch" in {f.name for f in dataclasses.fields(ModelConfig)}
-needs_wiring = pytest.mark.skipif(not WIRED, reason="needs the lead's wiring: docs/learned-baselines.md, 'Wiring'")
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -104,7 +103,6 @@ def random_obs(rng: np.random.Generator, b: int, k: int) -> tuple[torch.Tensor, 
 # -- the LSTM Q-network ----------------------------------------------------------------------------------
 
 
-@needs_wiring
 def test_lstm_q_network_shapes_k1_and_bad_input():
     rng = np.random.default_rng(0)
     for k in (1, 3):
@@ -125,7 +123,6 @@ def test_lstm_q_network_shapes_k1_and_bad_input():
         LSTMQNetwork(ModelConfig(arch="dtqn"))
 
 
-@needs_wiring
 def test_lstm_q_depends_only_on_real_steps_and_reads_the_last_one():
     rng = np.random.default_rng(1)
     net = fresh_lstm(3)
@@ -149,7 +146,6 @@ def test_lstm_q_depends_only_on_real_steps_and_reads_the_last_one():
             torch.testing.assert_close(short(sub, pad[rows][:, 3 - length :]), q[rows], rtol=1e-5, atol=1e-5)
 
 
-@needs_wiring
 def test_lstm_shared_prefix_batches_compute_the_same_q_as_one_observation_at_a_time():
     """History mode "chosen": the k-1 history steps are shared by all candidates, which big batches exploit."""
     rng = np.random.default_rng(3)
@@ -165,7 +161,6 @@ def test_lstm_shared_prefix_batches_compute_the_same_q_as_one_observation_at_a_t
     torch.testing.assert_close(net(noisy, pad), batched, rtol=0, atol=0)
 
 
-@needs_wiring
 def test_model_descriptions_build_either_arch_through_the_wire():
     for cfg in (lstm_config(), lstm_config(history=1, n_layers=1), ModelConfig()):
         desc = msgpack.unpackb(msgpack.packb(model_to_dict(cfg)))
@@ -181,7 +176,6 @@ def test_model_descriptions_build_either_arch_through_the_wire():
         build_model(dataclasses.replace(ModelConfig(), arch="gru"))
 
 
-@needs_wiring
 def test_variable_client_builds_the_lstm_from_a_weights_message():
     net = fresh_lstm(3, seed=4)
     link = LocalLink()
@@ -193,7 +187,6 @@ def test_variable_client_builds_the_lstm_from_a_weights_message():
     torch.testing.assert_close(client.model(obs, pad), net(obs, pad))
 
 
-@needs_wiring
 def test_learner_refuses_a_method_with_the_other_network(tmp_path):
     with pytest.raises(ValueError, match="model.arch"):
         Learner(LearnerConfig(actor=ActorConfig(policy="lstm")), LocalLink(), tmp_path)
@@ -290,7 +283,6 @@ def test_make_env_builds_the_env_each_method_trains_in():
 # -- the policies ----------------------------------------------------------------------------------------------
 
 
-@needs_wiring
 def test_lstm_policy_replays_the_training_env_greedy_episode_exactly():
     model = fresh_lstm(3, seed=5)
     env = HeadingNavEnv(EnvConfig(world=FAST_WORLD))
@@ -310,7 +302,6 @@ def test_lstm_policy_replays_the_training_env_greedy_episode_exactly():
         LSTMPolicy(model=DTQN())
 
 
-@needs_wiring
 def test_lstm_mpc_policy_tracks_its_subgoals_with_mppi():
     policy = LSTMMPCPolicy(model=fresh_lstm(3, seed=6), n_samples=16)
     metrics = run_episode(policy, True, EnvConfig(world=WorldConfig(max_steps=40)), 4, 0)
@@ -320,7 +311,6 @@ def test_lstm_mpc_policy_tracks_its_subgoals_with_mppi():
         LSTMMPCPolicy(model=DTQN())
 
 
-@needs_wiring
 def test_haven_k1_runs_in_an_env_built_with_its_k():
     torch.manual_seed(0)
     policy = make_policy("haven-k1", model=DTQN(ModelConfig(history=1)))
@@ -329,7 +319,6 @@ def test_haven_k1_runs_in_an_env_built_with_its_k():
     assert metrics["decisions"] >= 1
 
 
-@needs_wiring
 def test_the_registry_names_every_learned_baseline():
     names = ("haven-k1", "lstm-mpc", "lstm", "encomp")
     assert [is_subgoal_policy(name) for name in names] == [True, True, False, False]
@@ -350,7 +339,6 @@ def _serial_config(run_dir, policy: str, model: ModelConfig, max_steps: int) -> 
     )  # fmt: skip
 
 
-@needs_wiring
 @pytest.mark.slow
 @pytest.mark.parametrize(("policy", "max_steps"), [("lstm", 60), ("lstm-mpc", 40), ("haven-k1", 60)])
 def test_each_online_method_trains_briefly_and_its_checkpoint_runs_an_episode(tmp_path, policy, max_steps):
@@ -367,6 +355,14 @@ def test_each_online_method_trains_briefly_and_its_checkpoint_runs_an_episode(tm
     trained = make_policy(policy, checkpoint=str(tmp_path / "run" / "checkpoint.pt"))
     metrics = run_episode(trained, is_subgoal_policy(policy), EnvConfig(world=WorldConfig(max_steps=max_steps)), 7, 0)
     assert metrics["steps"] > 0
+    # The training evaluator runs its greedy rounds with this method too, and the learner takes them.
+    link = LocalLink()
+    watcher = Learner(cfg, link, tmp_path / "watcher")
+    watcher.publish_weights()
+    (sent,) = Evaluator(cfg.actor, link, "eval-0").run_round()
+    assert sent["policy"] == policy and sent["steps"] > 0
+    watcher.ingest()
+    assert watcher.last_eval["eval/policy_version"] == 1.0 and sum(watcher.dropped.values()) == 0
 
 
 # -- EnCoMP: offline CQL -------------------------------------------------------------------------------------

@@ -17,6 +17,7 @@ from common.config import ActorConfig, EnvConfig, LearnerConfig, ReplayConfig, W
 from common.link import LocalLink, ZenohActorLink, ZenohLearnerLink
 from common.wire import Keys
 from common.zenoh_session import free_tcp_endpoint, open_session, wait_for_peer
+import learner.__main__ as learner_main_module
 from learner.__main__ import main as learner_main
 from learner.__main__ import run
 from learner.learner import Learner
@@ -130,6 +131,22 @@ def test_a_busy_listen_port_is_a_clear_error_not_a_traceback(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2
     assert err.startswith("error: cannot open the Zenoh session for role 'learner'") and "Address already in use" in err
+
+
+def test_spawned_actors_that_keep_dying_stop_the_run_with_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setattr(learner_main_module, "MAX_RESTARTS", 2)
+    cfg = small_config(tmp_path, spawn_actors=1)
+    cfg = dataclasses.replace(cfg, actor=dataclasses.replace(cfg.actor, policy="no-such-policy"))  # exits with 2
+    spawned = learner_main_module.SpawnedProcesses(tmp_path, cfg)
+    try:
+        with pytest.raises(learner_main_module.SpawnError, match="exited with 2 after 2 restarts"):
+            deadline = time.monotonic() + 120
+            while time.monotonic() < deadline:
+                spawned.watch()
+                time.sleep(0.1)
+        assert spawned.restarts == 2
+    finally:
+        spawned.stop()
 
 
 def test_corrupt_checkpoint_is_refused_with_a_clear_error(tmp_path):
