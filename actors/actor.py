@@ -113,7 +113,7 @@ class Actor:
         self._decisions_in_episode = 0
 
     def _choose(self, obs, info) -> tuple[int, float]:
-        eps = epsilon_at(self.cfg, self.index, self.decisions)
+        eps = epsilon_at(self.cfg, self.index, self.cfg.epsilon_offset + self.decisions)
         mask = obs["obs_mask"].astype(bool)
         model = self.client.model
         if model is None or self.rng.random() < eps:

@@ -1,6 +1,6 @@
 """Resume continuity: how good the policy is just before a learner crash and after `--resume`.
 
-    python bench/resume.py [--minutes-before 4] [--minutes-after 4] [--eval-maps 100 130] [--eval-episodes 3]
+    python bench/resume.py [--minutes-before 4] [--minutes-after 4] [--eval-maps 100 140] [--eval-episodes 5]
 
 Trains with `python -m learner --spawn-actors 1 --save-replay` (checkpoints every minute), SIGKILLs the
 learner after --minutes-before of its own clock, once a checkpoint exists (its spawned actors exit with it), restarts it with `--resume` for
@@ -9,10 +9,11 @@ learner after --minutes-before of its own clock, once a checkpoint exists (its s
 - greedy success and exposure of the untrained net, of the checkpoint the crash left, and of the resumed
   run's final checkpoint (`actors.evaluate`, the same code and seeds for all three);
 - the training episodes' success and exposure (the learner's `charts/*`) in the minute before the kill and
-  in the first minute after the restart: a restart that forgot would fall back to the untrained level.
+  in the first minute after the restart: a restart that forgot would fall back to the untrained level;
+- the same figures of the same run (same seeds) trained for the same total minutes without a crash.
 
 What the crash cost is printed too: updates trained after the last checkpoint (lost) and the outage. The
-baseline is the untrained net, evaluated in the same process. Figures only, no assertions.
+baselines are the untrained net and the uninterrupted run, evaluated in the same process. Figures only, no assertions.
 """
 
 from __future__ import annotations
@@ -80,8 +81,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--minutes-before", type=float, default=4.0, help="training minutes before the SIGKILL")
     parser.add_argument("--minutes-after", type=float, default=4.0, help="training minutes after --resume")
-    parser.add_argument("--eval-maps", type=int, nargs=2, default=(100, 130), help="validation map seeds [start, stop)")
-    parser.add_argument("--eval-episodes", type=int, default=3, help="greedy episodes per validation map")
+    parser.add_argument("--eval-maps", type=int, nargs=2, default=(100, 140), help="validation map seeds [start, stop)")
+    parser.add_argument("--eval-episodes", type=int, default=5, help="greedy episodes per validation map")
     parser.add_argument("--workers", type=int, default=2, help="evaluation worker processes")
     parser.add_argument("--keep", action="store_true", help="keep the run directory and print its path")
     args = parser.parse_args()
@@ -120,6 +121,11 @@ def main() -> None:
         rows = metric_rows(run_dir)
         before, after = rows[:rows_before], rows[rows_before:]
 
+        # The reference: the same run (same seeds) for the same total minutes, never interrupted.
+        reference = base / "uninterrupted"
+        learner(reference, resumed_minutes + args.minutes_after, endpoint).wait()
+        uninterrupted = metric_rows(reference)
+
         print(f"crash at {killed_minutes:.1f} min; the checkpoint it left: update "
               f"{saved['dqn']['updates']}, {saved['counters']['accepted']} transitions, replay "
               f"{saved['replay_file']}; about {max(updates_at_kill - saved['dqn']['updates'], 0)} updates lost (the last "
@@ -127,11 +133,14 @@ def main() -> None:
               f"{outage:.1f} s from the kill to the resumed learner's first metrics")
         print("\ntraining episodes (the learner's charts/*, exploring actors)")
         print(f"{'window':<38} {'success':>8} {'exposure (s)':>13}")
+        end = resumed_minutes + args.minutes_after
         for label, part, lo, hi in (
             ("first minute of the run", before, 0.0, 1.0),
             ("last minute before the kill", before, killed_minutes - 1.0, killed_minutes),
             ("first minute after --resume", after, resumed_minutes, resumed_minutes + 1.0),
-            ("last minute of the resumed run", after, resumed_minutes + args.minutes_after - 1.0, 1e9),
+            ("  uninterrupted, the same minute", uninterrupted, resumed_minutes, resumed_minutes + 1.0),
+            ("last minute of the resumed run", after, end - 1.0, 1e9),
+            ("  uninterrupted, the same minute", uninterrupted, end - 1.0, 1e9),
         ):
             print(f"{label:<38} {window(part, 'charts/success', lo, hi):>8.3f} {window(part, 'charts/exposure', lo, hi):>13.2f}")
 
@@ -143,12 +152,14 @@ def main() -> None:
             ("untrained (baseline)", untrained / "checkpoint.pt"),
             ("the checkpoint the crash left", crashed),
             ("after --resume", run_dir / "checkpoint.pt"),
+            ("uninterrupted, same total minutes", reference / "checkpoint.pt"),
         ):
             results[label] = greedy(ckpt, base / f"eval-{len(results)}", args)
             print(f"{label:<38} {results[label][0]:>8.3f} {results[label][1]:>13.2f}")
         base_exposure = results["untrained (baseline)"][1]
         print(f"\nexposure vs untrained: at the crash x{results['the checkpoint the crash left'][1] / base_exposure:.2f}, "
-              f"after --resume x{results['after --resume'][1] / base_exposure:.2f}")
+              f"after --resume x{results['after --resume'][1] / base_exposure:.2f}, uninterrupted "
+              f"x{results['uninterrupted, same total minutes'][1] / base_exposure:.2f}")
     finally:
         if args.keep:
             print(f"kept {base}")

@@ -292,6 +292,9 @@ class ActorConfig:
     """Exploration after the decay."""
     epsilon_decay: int = 20_000
     """Decisions (per actor) over which epsilon decays linearly."""
+    epsilon_offset: int = 0
+    """Decisions to count as already made on that schedule (a resumed learner's spawned actors continue the
+    run's schedule instead of exploring from epsilon_start again)."""
     apex_spread: bool = False
     """With N >= 2 actors, give actor i the fixed Ape-X epsilon 0.4^(1 + 7 i / (N - 1)) instead of the decay."""
     publish_batch: int = 32
@@ -333,7 +336,8 @@ class LearnerConfig:
     resume: bool = False
     """Continue from run_dir's last checkpoint (model, target, optimizer, counters, schedules)."""
     save_replay: bool = False
-    """Also save the replay buffer with every checkpoint and restore it on --resume."""
+    """Also save the replay buffer with every checkpoint (run_dir/replay-<n>.npz, named inside checkpoint.pt so
+    the two are one atomic pair) and restore it on --resume."""
     seed: int = 0
     """Seeds the network initialization, replay sampling and the spawned actors."""
     torch_threads: int = 1
@@ -443,7 +447,7 @@ def parse_cli(cls: type[T], argv: list[str] | None, description: str) -> T:
     """Parse ``argv`` into ``cls``: defaults, then ``--config FILE`` (TOML), then command-line overrides.
 
     ``--namespace`` and ``--endpoint`` are accepted as short forms of ``--zenoh.namespace`` and
-    ``--zenoh.endpoint``.
+    ``--zenoh.endpoint``. A repeated option is refused: list-valued ones take all their values after one flag.
     """
     import tyro
 
@@ -455,6 +459,10 @@ def parse_cli(cls: type[T], argv: list[str] | None, description: str) -> T:
             raise ConfigError("--config needs a file")
         default = load_toml(cls, argv[i + 1])
         del argv[i : i + 2]
+    flags = [a.split("=", 1)[0] for a in argv if a.startswith("--")]
+    repeated = next((f for f in flags if flags.count(f) > 1), None)
+    if repeated:
+        raise ConfigError(f"{repeated} is given more than once (the last would silently win); give all its values after one {repeated}")
     return tyro.cli(cls, args=argv, default=default, description=description)
 
 

@@ -40,9 +40,15 @@ class SpawnError(RuntimeError):
 class SpawnedProcesses:
     """Child `python -m actors` processes, restarted when they die unexpectedly."""
 
-    def __init__(self, run_dir: Path, cfg: LearnerConfig):
+    def __init__(self, run_dir: Path, cfg: LearnerConfig, accepted: int = 0):
+        """``accepted``: transitions the run accepted before (a resumed learner's count). The new actors go on
+        with the run's epsilon schedule from there, and their seed moves with it so that they do not replay
+        the maps and episodes of the first actors."""
         self.commands: list[list[str]] = []
-        actor = dataclasses.replace(cfg.actor, zenoh=cfg.zenoh, num=cfg.spawn_actors, seed=cfg.seed + 1, parent_pid=os.getpid())
+        actor = dataclasses.replace(
+            cfg.actor, zenoh=cfg.zenoh, num=cfg.spawn_actors, seed=cfg.seed + 1 + accepted, parent_pid=os.getpid(),
+            epsilon_offset=cfg.actor.epsilon_offset + accepted // cfg.spawn_actors,
+        )  # fmt: skip
         path = run_dir / "actors.toml"
         path.write_text(tomli_w.dumps(to_dict(actor)))
         self.commands.append([sys.executable, "-m", "actors", "--config", str(path)])
@@ -145,7 +151,7 @@ def run(cfg: LearnerConfig, stop: threading.Event) -> Learner:
 
             actor = Actor(dataclasses.replace(cfg.actor, seed=cfg.seed + 1), 0, link, "serial-0")
         elif cfg.spawn_actors:
-            spawned = SpawnedProcesses(run_dir, cfg)
+            spawned = SpawnedProcesses(run_dir, cfg, learner.accepted)
         where = "serial mode" if cfg.serial else (f"Zenoh config {cfg.zenoh.config_file}" if cfg.zenoh.config_file else f"listening on {cfg.zenoh.endpoint}")
         log.info("learner up: run dir %s, %s", run_dir, where)
         last_progress = last_ckpt = time.monotonic()

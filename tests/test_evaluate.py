@@ -273,6 +273,7 @@ def test_learned_method_with_a_checkpoint_and_its_history(tmp_path: Path) -> Non
         (["--methods", "pf-fov", "--reduced", "--episodes", "3"], "--reduced"),
         (["--methods", "pf-fov", "--maps", "5", "5"], "START < STOP"),
         (["--methods", "pf-fov", "pf-fov"], "twice"),
+        (["--methods", "haven", "--checkpoint", "haven=a.pt", "--checkpoint", "haven=b.pt"], "--checkpoint is given more than once"),
     ],
 )
 def test_bad_command_lines_give_clear_errors(tmp_path: Path, capsys, args: list[str], message: str) -> None:

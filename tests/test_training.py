@@ -13,9 +13,9 @@ import pytest
 
 from actors.actor import Actor, Evaluator, epsilon_at
 from common.checkpoint import CheckpointError, load_checkpoint, load_dtqn
-from common.config import ActorConfig, EnvConfig, LearnerConfig, ReplayConfig, WorldConfig, ZenohConfig
+from common.config import ActorConfig, EnvConfig, LearnerConfig, ReplayConfig, WorldConfig, ZenohConfig, parse_cli
 from common.link import LocalLink, ZenohActorLink, ZenohLearnerLink
-from common.wire import Keys
+from common.wire import Keys, decode_episode
 from common.zenoh_session import free_tcp_endpoint, open_session, wait_for_peer
 import learner.__main__ as learner_main_module
 from learner.__main__ import main as learner_main
@@ -147,6 +147,26 @@ def test_spawned_actors_that_keep_dying_stop_the_run_with_a_clear_error(tmp_path
         assert spawned.restarts == 2
     finally:
         spawned.stop()
+
+
+def test_actors_spawned_by_a_resumed_learner_go_on_with_the_epsilon_schedule_and_fresh_seeds(tmp_path):
+    cfg = small_config(tmp_path, spawn_actors=2, evaluator=False)
+    cfg = dataclasses.replace(cfg, actor=dataclasses.replace(cfg.actor, policy="no-such-policy"))  # exits at once
+    spawned = learner_main_module.SpawnedProcesses(tmp_path, cfg, accepted=30_000)
+    spawned.stop()
+    written = parse_cli(ActorConfig, ["--config", str(tmp_path / "actors.toml")], "")
+    assert written.epsilon_offset == 15_000 and written.seed == cfg.seed + 1 + 30_000
+
+    def first_episode_epsilon(offset: int) -> float:
+        link = LocalLink()
+        actor_cfg = dataclasses.replace(cfg.actor, epsilon_decay=100, epsilon_offset=offset, policy="haven")
+        actor = Actor(actor_cfg, 0, link, "eps-0")
+        while not (episodes := link.take_episodes(1)):
+            actor.step()
+        return decode_episode(episodes[0][1])["epsilon"]
+
+    assert first_episode_epsilon(100) == pytest.approx(cfg.actor.epsilon_end)
+    assert first_episode_epsilon(0) > cfg.actor.epsilon_end + 0.1
 
 
 def test_corrupt_checkpoint_is_refused_with_a_clear_error(tmp_path):
