@@ -82,7 +82,11 @@ def actor_command(zcfg: ZenohConfig, actor_id: str, *extra: str) -> list[str]:
 
 
 def learner_command(run_dir: Path, zcfg: ZenohConfig, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "learner", "--run-dir", str(run_dir), *zenoh_flags(zcfg), *LEARNER_FLAGS, *extra]
+    """LEARNER_FLAGS (flag-value pairs) with those that ``extra`` sets again left out: options are given once."""
+    overridden = {a for a in extra if a.startswith("--")}
+    pairs = zip(LEARNER_FLAGS[::2], LEARNER_FLAGS[1::2], strict=True)
+    defaults = [x for flag, value in pairs if flag not in overridden for x in (flag, value)]
+    return [sys.executable, "-m", "learner", "--run-dir", str(run_dir), *zenoh_flags(zcfg), *defaults, *extra]
 
 
 class Processes:
