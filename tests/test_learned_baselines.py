@@ -8,7 +8,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import threading
-from collections.abc import Iterator
 
 import msgpack
 import numpy as np
@@ -71,13 +70,6 @@ from learner.log import McapRecorder
 C, F = 9, 16
 FAST_WORLD = WorldConfig(max_steps=80)
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread() -> Iterator[None]:
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
 
 
 def lstm_config(**overrides) -> ModelConfig:

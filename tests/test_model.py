@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import io
-from collections.abc import Iterator
 
 import msgpack
 import numpy as np
@@ -44,14 +43,6 @@ def make_obs(rng: np.random.Generator, b: int, k: int, shared: bool = True) -> t
     obs *= pad[:, None, :, None]
     return torch.from_numpy(obs), torch.from_numpy(pad)
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread() -> Iterator[None]:
-    """These nets are tiny: intra-op threads only add OpenMP barrier waits on a loaded machine."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
 
 
 @pytest.fixture
