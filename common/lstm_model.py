@@ -31,7 +31,6 @@ LSTM design choices (the paper does not describe its LSTM):
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -42,7 +41,9 @@ from torch import nn
 
 from common.checkpoint import CheckpointError, load_checkpoint
 from common.config import ModelConfig
-from common.model import DEFAULT_FEATURE_OFFSETS, DEFAULT_FEATURE_SCALES, DTQN, check_obs_shapes, model_from_dict
+from common.model import (
+    DEFAULT_FEATURE_OFFSETS, DEFAULT_FEATURE_SCALES, DTQN, check_obs_shapes, model_from_dict, register_feature_normalization,
+)
 
 ARCHS = ("dtqn", "lstm")
 """Values of ``ModelConfig.arch``."""
@@ -69,18 +70,6 @@ def heading_bin(displacement: np.ndarray) -> np.ndarray:
     return np.rint(angle / (2 * np.pi / N_HEADING_BINS)).astype(np.int64) % N_HEADING_BINS
 
 
-def _normalization_buffers(
-    module: nn.Module, n_features: int, offsets: tuple[float, ...], scales: tuple[float, ...]
-) -> None:
-    """The DTQN's fixed normalization ``(f - offset) / scale`` as buffers, so it travels in the state dict."""
-    if len(offsets) != n_features or len(scales) != n_features:
-        raise ValueError(f"feature offsets and scales need {n_features} entries each")
-    if not all(math.isfinite(s) and s > 0 for s in scales):
-        raise ValueError(f"feature scales must be finite and positive, got {scales}")
-    module.register_buffer("feature_offset", torch.tensor(offsets, dtype=torch.float32))
-    module.register_buffer("feature_scale", torch.tensor(scales, dtype=torch.float32))
-
-
 class LSTMQNetwork(nn.Module):
     """LSTM over each candidate's k-step history -> one Q value per candidate; see the module docstring.
 
@@ -104,7 +93,7 @@ class LSTMQNetwork(nn.Module):
             raise ValueError(f"model sizes must be positive: {cfg}")
         if not 0.0 <= cfg.dropout < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {cfg.dropout}")
-        _normalization_buffers(self, cfg.n_features, feature_offsets, feature_scales)
+        register_feature_normalization(self, cfg.n_features, feature_offsets, feature_scales)
         self.register_buffer("steps", torch.arange(cfg.history), persistent=False)
         self.embed = nn.Linear(cfg.n_features, cfg.d_model)
         self.lstm = nn.LSTM(
@@ -226,7 +215,7 @@ class EnCoMPQNetwork(nn.Module):
     ) -> None:
         super().__init__()
         self.cfg = cfg = cfg if cfg is not None else EnCoMPNetConfig()
-        _normalization_buffers(self, cfg.n_features, feature_offsets, feature_scales)
+        register_feature_normalization(self, cfg.n_features, feature_offsets, feature_scales)
         width = cfg.n_candidates * (cfg.n_features + 1)
         layers: list[nn.Module] = []
         for _ in range(cfg.n_layers):

@@ -98,6 +98,18 @@ class _Block(nn.Module):
         return F.dropout(x, self.dropout, True) if self.training and self.dropout > 0 else x
 
 
+def register_feature_normalization(
+    module: nn.Module, n_features: int, offsets: tuple[float, ...], scales: tuple[float, ...]
+) -> None:
+    """The fixed feature normalization ``(f - offset) / scale`` as buffers, so it travels in the state dict."""
+    if len(offsets) != n_features or len(scales) != n_features:
+        raise ValueError(f"feature offsets and scales need {n_features} entries each")
+    if not all(math.isfinite(s) and s > 0 for s in scales):
+        raise ValueError(f"feature scales must be finite and positive, got {scales}")
+    module.register_buffer("feature_offset", torch.tensor(offsets, dtype=torch.float32))
+    module.register_buffer("feature_scale", torch.tensor(scales, dtype=torch.float32))
+
+
 class DTQN(nn.Module):
     """Deep Transformer Q-Network: per-candidate history (k, 16) -> one Q value, read at the last position.
 
@@ -121,12 +133,7 @@ class DTQN(nn.Module):
         _validate_config(cfg)
         if cfg.arch != "dtqn":
             raise ValueError(f"DTQN needs ModelConfig.arch 'dtqn', got {cfg.arch!r} (common.lstm_model.build_model builds any arch)")
-        if len(feature_offsets) != cfg.n_features or len(feature_scales) != cfg.n_features:
-            raise ValueError(f"feature offsets and scales need {cfg.n_features} entries each")
-        if not all(math.isfinite(s) and s > 0 for s in feature_scales):
-            raise ValueError(f"feature scales must be finite and positive, got {feature_scales}")
-        self.register_buffer("feature_offset", torch.tensor(feature_offsets, dtype=torch.float32))
-        self.register_buffer("feature_scale", torch.tensor(feature_scales, dtype=torch.float32))
+        register_feature_normalization(self, cfg.n_features, feature_offsets, feature_scales)
         k = cfg.history
         self.register_buffer("causal", torch.ones(k, k, dtype=torch.bool).tril(), persistent=False)
         self.register_buffer("diagonal", torch.eye(k, dtype=torch.bool), persistent=False)
