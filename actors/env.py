@@ -1,9 +1,9 @@
 """`HavenNav-v0`: one step = one high-level decision (SPEC sections 2-3).
 
 The action is a candidate index (Discrete(C) with a validity mask in the observation and in
-`info["action_mask"]`); the env then tracks that subgoal with a low-level tracker (HAVEN's potential-field
-controller by default) for up to H low-level steps, until the subgoal is reached, the goal is reached or the
-episode ends. The reward is the decision's SMDP return R = sum_j gamma^j r_j, and `info["discount"]` is
+`info["action_mask"]`); the env then tracks that subgoal with a low-level tracker (the hiding tracker by
+default, the potential field in the paper configuration) for up to H low-level steps, until the subgoal is
+reached (paper generator only), the goal is reached or the episode ends. The reward is the decision's SMDP return R = sum_j gamma^j r_j, and `info["discount"]` is
 gamma^tau, which is what a Q-learner bootstraps with. `info["rewards"]` has each reward term summed over the
 decision (undiscounted, like highway-env), `info["cost"]` the exposure seconds (Safety-Gymnasium convention).
 """
@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -19,9 +20,11 @@ import numpy as np
 from gymnasium import spaces
 
 from actors.controller import PotentialFieldController
+from actors.tracker import HidingTracker
 from actors.world import World
-from common.config import EnvConfig
-from common.features import N_FEATURES, Candidates, History, candidate_features, make_candidates
+from common.candidates import Candidates, make_candidates, subgoal_reached
+from common.config import TRACKERS, EnvConfig
+from common.features import History, candidate_features, feature_names
 
 #: (world, target) -> command u for one low-level step.
 Tracker = Callable[[World, np.ndarray], np.ndarray]
@@ -51,7 +54,9 @@ class HavenNavEnv(gym.Env):
     """Subgoal selection in the HAVEN world.
 
     reset(seed=..., options={"map_seed": m, "episode_seed": e}) fixes the episode; without options the seeds
-    are drawn from `map_seeds` (or any 31-bit seed) with the env's np_random.
+    are drawn from `map_seeds` (or any 31-bit seed) with the env's np_random. The pipeline (candidate
+    generator, feature schema, reward shaping, H, tracker) is the config's (SPEC section 7); `tracker`
+    overrides the config's tracker (LSTM HL + MPC passes its MPPI tracker).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
@@ -65,13 +70,18 @@ class HavenNavEnv(gym.Env):
     ):
         self.config = config or EnvConfig()
         cc = self.config.candidates
+        if self.config.tracker not in TRACKERS:
+            raise ValueError(f"unknown tracker {self.config.tracker!r}; known: {', '.join(TRACKERS)}")
+        self.n_features = len(feature_names(cc.features))
         self.map_seeds = None if map_seeds is None else list(map_seeds)
-        self._tracker = tracker
+        if tracker is None and self.config.tracker == "hiding":
+            tracker = HidingTracker(self.config.hiding)
+        self.tracker = tracker
         self.render_mode = render_mode
         C, k = cc.max_candidates, cc.history
         self.observation_space = spaces.Dict(
             {
-                "obs": spaces.Box(-FEATURE_BOUND, FEATURE_BOUND, (C, k, N_FEATURES), np.float32),
+                "obs": spaces.Box(-FEATURE_BOUND, FEATURE_BOUND, (C, k, self.n_features), np.float32),
                 "obs_mask": spaces.Box(0, 1, (C,), np.uint8),
                 "pad_mask": spaces.Box(0, 1, (k,), np.uint8),
             }
@@ -80,7 +90,7 @@ class HavenNavEnv(gym.Env):
         self.world: World | None = None
         self.history = History(k, cc.history_mode)
         self.subgoals: list[np.ndarray] = []
-        self.prev_action: int | None = None
+        self.prev_id: int | None = None
 
     # -- gym API -------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -91,7 +101,7 @@ class HavenNavEnv(gym.Env):
         self.controller = PotentialFieldController(self.config.controller, wc.v_max, wc.agent_radius, wc.bounds)
         self.history.reset()
         self.subgoals = []
-        self.prev_action = None
+        self.prev_id = None
         self.episode_return = 0.0
         self.decisions = 0
         obs = self._observe()
@@ -109,19 +119,57 @@ class HavenNavEnv(gym.Env):
         if invalid:  # e.g. a random sample from action_space: fall back to the goal, which is always valid
             action = 0
         self.history.commit(self.features[action])
-        target = self.cands.points[action].copy()
-        tx, ty = target.tolist()
-        ax, ay = self.cands.approach[action].tolist()
-        gx, gy = world.goal.tolist()
-        is_goal = action == 0
-        # The tracker drives to the approach point (the goal itself for the goal) with the chosen obstacle as
-        # cover: the centroid lies inside the obstacle, so aiming at it only makes the agent circle it.
-        aim = self.cands.approach[action].copy()
-        cover = int(self.cands.obstacle[action])
-        self.subgoals.append(target)
-        self.prev_action = action
+        self.subgoals.append(self.cands.points[action].copy())
+        self.prev_id = int(self.cands.ids[action])
         self.decisions += 1
+        hold = self.hold(world, self.controller, action)
+        terms = hold.terms
+        self.episode_return += sum(terms.values())
+        obs = self._observe()
+        info = self._info()
+        info.update(
+            discount=hold.discount,
+            tau=hold.steps,
+            rewards=terms,
+            cost=hold.exposed_steps * world.cfg.dt,
+            invalid_action=invalid,
+            is_success=bool(world.success),
+        )
+        if hold.terminated or hold.truncated:
+            info["episode_metrics"] = self.episode_metrics()
+        return obs, float(hold.ret), bool(hold.terminated), bool(hold.truncated), info
 
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from actors.render import render_rgb
+
+        return render_rgb(self.world, self.subgoals, self.cands)
+
+    # -- one decision -----------------------------------------------------------------------------------
+    def hold(
+        self,
+        world: World,
+        controller: PotentialFieldController,
+        action: int,
+        steps: int | None = None,
+        tracker: Tracker | None = None,
+    ) -> "Hold":
+        """Track this decision's candidate `action` in `world` for up to `steps` (default H) low-level steps,
+        until the subgoal is reached (SPEC section 2's rule, `subgoal_reached`) or the episode ends, and
+        return what happened with the reward. The env's own step runs it on its world and tracker; the
+        oracle on clones of both (`tracker` replaces the env's).
+        """
+        cc, rc = self.config.candidates, self.config.reward
+        cands = self.cands
+        tx, ty = cands.points[action].tolist()
+        gx, gy = world.goal.tolist()
+        # The tracker drives to the approach point (the goal itself for the goal) with the chosen obstacle as
+        # cover: a centroid lies inside its obstacle, so aiming at it only makes the agent circle it.
+        aim = cands.approach[action].copy()
+        cover = int(cands.obstacle[action])
+        paper = rc.shaping == "paper"
+        limit = cc.decision_steps if steps is None else steps
         # Reward terms as plain floats (this loop runs every low-level step); r sums them in REWARD_TERMS order.
         progress = goal_progress = exposed = collision = time = subgoal = goal = timeout = 0.0
         ret, disc, tau = 0.0, 1.0, 0
@@ -129,22 +177,24 @@ class HavenNavEnv(gym.Env):
         d_sub, d_goal = math.hypot(x - tx, y - ty), math.hypot(x - gx, y - gy)
         exposed_steps = 0
         result = None
-        while tau < cc.decision_steps:
-            result = world.step(self.track(aim, cover))
+        while tau < limit:
+            result = world.step(self.track(world, controller, aim, cover, tracker))
             tau += 1
             x, y = world.xy
             new_sub, new_goal = math.hypot(x - tx, y - ty), math.hypot(x - gx, y - gy)
-            r_progress = rc.w_progress * (d_sub - new_sub)
-            r_goal_progress = rc.w_goal_progress * (d_goal - new_goal)
+            if paper:
+                r_progress = rc.w_progress * (d_sub - new_sub)
+                r_goal_progress = rc.w_goal_progress * (d_goal - new_goal)
+            else:  # gamma Phi(s') - Phi(s), Phi = -w d_goal
+                r_progress = 0.0
+                r_goal_progress = rc.w_potential * (d_goal - rc.gamma * new_goal)
             r_exposed = -rc.w_exposed * result.seen
             r_collision = -rc.w_collision * result.collision
             r_time = -rc.w_time
             d_sub, d_goal = new_sub, new_goal
             exposed_steps += result.seen
-            reached_sub = not is_goal and (
-                d_sub <= cc.subgoal_reached or math.hypot(x - ax, y - ay) <= cc.approach_reached
-            )
-            r_subgoal = rc.b_subgoal if reached_sub and not result.reached_goal else 0.0
+            reached_sub = subgoal_reached(cc, cands, action, (x, y))
+            r_subgoal = rc.b_subgoal if paper and reached_sub and not result.reached_goal else 0.0
             r_goal = rc.b_goal if result.reached_goal else 0.0
             r_timeout = rc.p_fail if result.truncated else 0.0
             r = r_progress + r_goal_progress + r_exposed + r_collision + r_time + r_subgoal + r_goal + r_timeout
@@ -161,67 +211,75 @@ class HavenNavEnv(gym.Env):
             if world.done or reached_sub:
                 break
         terms = dict(zip(REWARD_TERMS, (progress, goal_progress, exposed, collision, time, subgoal, goal, timeout)))
-        self.episode_return += sum(terms.values())
-        terminated = result.terminated
-        truncated = result.truncated
-        obs = self._observe()
-        info = self._info()
-        info.update(
-            discount=disc,
-            tau=tau,
-            rewards=terms,
-            cost=exposed_steps * world.cfg.dt,
-            invalid_action=invalid,
-            is_success=bool(world.success),
-        )
-        if terminated or truncated:
-            info["episode_metrics"] = self.episode_metrics()
-        return obs, float(ret), bool(terminated), bool(truncated), info
+        terminated = bool(result.terminated) if result else False
+        truncated = bool(result.truncated) if result else False
+        return Hold(ret, disc, tau, exposed_steps, terms, terminated, truncated)
 
-    def render(self):
-        if self.render_mode != "rgb_array":
-            return None
-        from actors.render import render_rgb
-
-        return render_rgb(self.world, self.subgoals, self.cands)
-
-    # -- internals -----------------------------------------------------------------------------------
-    def track(self, target: np.ndarray, cover: int = -1) -> np.ndarray:
-        """The low-level command toward a subgoal's approach point: the given tracker, else HAVEN's potential
-        field, which lets the agent close in on the `cover` obstacle."""
-        world = self.world
-        if self._tracker is not None:
-            return self._tracker(world, target)
-        return self.controller.force(
+    def track(
+        self,
+        world: World,
+        controller: PotentialFieldController,
+        target: np.ndarray,
+        cover: int = -1,
+        tracker: Tracker | None = None,
+    ) -> np.ndarray:
+        """The low-level command toward a subgoal's approach point: the tracker, else HAVEN's potential field,
+        which lets the agent close in on the `cover` obstacle."""
+        tracker = tracker or self.tracker
+        if tracker is not None:
+            return tracker(world, target)
+        return controller.force(
             world.position, target, world.obstacles, world.enemies, world.enemy_velocity, world.seeing, cover
         )
 
+    # -- internals -----------------------------------------------------------------------------------
     def _observe(self) -> dict[str, np.ndarray]:
         world = self.world
         pos = world.position
-        # The per-enemy polygons go to the mask as they are: testing 9 points against each is cheaper than
-        # building their union.
+        cc = self.config.candidates
+        # The per-enemy polygons go to the paper's mask as they are: testing a few points against each is
+        # cheaper than building their union. The cover generator tests lines of sight itself.
+        visible = world.visibility_polygons() if cc.generator == "paper" else None
         cands: Candidates = make_candidates(
-            pos, world.goal, world.obstacles, world.map.centroids, world.visibility_polygons(),
-            self.config.candidates, world.cfg.agent_radius,
+            cc, pos, world.goal, world.obstacles, world.map.centroids, visible, world.cfg.agent_radius,
+            world.enemies, world.enemy_velocity, world.cfg.bounds,
         )  # fmt: skip
         self.cands = cands
         self.features = candidate_features(
-            pos, world.velocity, world.goal, cands, world.enemies, world.obstacles, len(world.seeing) > 0
-        )
+            pos, world.velocity, world.goal, cands, world.enemies, world.obstacles, len(world.seeing) > 0,
+            cc.features, world.enemy_velocity, world.cfg.v_max,
+        )  # fmt: skip
         seq, pad = self.history.build(self.features)
         return {"obs": seq, "obs_mask": cands.mask.astype(np.uint8), "pad_mask": pad}
 
     def _info(self) -> dict[str, Any]:
         return {
             "action_mask": self.cands.mask.copy(),
-            "prev_action": self.prev_action,
+            # The slot that now holds the previously chosen candidate (slots are re-sorted every decision).
+            "prev_action": self.cands.slot_of(self.prev_id),
             "map_seed": self.world.map_seed,
             "episode_seed": self.world.episode_seed,
         }
 
     def episode_metrics(self) -> dict[str, float]:
         return episode_metrics(self.world, self.episode_return, self.decisions)
+
+
+@dataclass(frozen=True)
+class Hold:
+    """What one decision's hold did (`HavenNavEnv.hold`)."""
+
+    ret: float
+    """SMDP return sum_j gamma^j r_j."""
+    discount: float
+    """gamma^tau."""
+    steps: int
+    """tau, the low-level steps taken."""
+    exposed_steps: int
+    terms: dict[str, float]
+    """Each reward term summed over the hold (undiscounted)."""
+    terminated: bool
+    truncated: bool
 
 
 gym.register(id="HavenNav-v0", entry_point="actors.env:HavenNavEnv")

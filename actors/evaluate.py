@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from actors.policies import LOW_LEVEL, METHODS, SUBGOAL, is_subgoal_policy, make_policy
-from actors.rollout import run_episode
+from actors.rollout import policy_env, run_episode
 from common.config import ConfigError, EnvConfig, parse_cli, to_dict
 from common.runinfo import atomic_write_text, git_revision, write_run_record
 
@@ -459,14 +459,6 @@ def parse_method_options(cfg: EvalConfig) -> dict[str, dict[str, Any]]:
     return kwargs
 
 
-def _method_env(policy: Any, env: EnvConfig) -> EnvConfig:
-    """The env a subgoal policy needs: its network's history length k (e.g. 1 for the memory-less ablation)."""
-    k = getattr(policy, "history", None)
-    if isinstance(k, int) and k != env.candidates.history:
-        return dataclasses.replace(env, candidates=dataclasses.replace(env.candidates, history=k))
-    return env
-
-
 def build_methods(cfg: EvalConfig) -> tuple[list[MethodSpec], dict[str, Any], list[str]]:
     """Validate the methods and build each policy once here (a bad name or checkpoint fails before any work).
 
@@ -497,7 +489,7 @@ def build_methods(cfg: EvalConfig) -> tuple[list[MethodSpec], dict[str, Any], li
                 raise ConfigError(f"cannot build method {name!r}: {type(exc).__name__}: {exc}") from None
             skipped.append(f"{name} ({type(exc).__name__}: {exc})")
             continue
-        env = _method_env(policy, cfg.env)
+        env = policy_env(policy, cfg.env) if is_subgoal_policy(name) else cfg.env
         described = {k: (f"{v} (sha256 {_file_sha256(v)})" if k == "checkpoint" else v) for k, v in kwargs.items()}
         description = {"method": name, "kwargs": described, "env": to_dict(env)}
         fingerprint = hashlib.sha256(json.dumps(description, sort_keys=True, default=repr).encode()).hexdigest()

@@ -46,7 +46,7 @@ from gymnasium import spaces
 
 from actors.env import FEATURE_BOUND, REWARD_TERMS, HavenNavEnv, episode_metrics, episode_seeds
 from actors.world import World
-from common.config import EnvConfig
+from common.config import EnvConfig, method_env
 from common.features import N_FEATURES, NO_ENEMY_DISTANCE, History
 from common.geometry import EnemyState, Obstacles, cast_rays, seen_by
 from common.lstm_model import HEADING_ANGLES, HEADING_DIRECTIONS, N_HEADING_BINS
@@ -293,9 +293,9 @@ class HeadingNavEnv(gym.Env):
 def make_env(policy: str, config: EnvConfig, map_seeds: Sequence[int] | None = None) -> gym.Env:
     """The env a learned method trains in, by its registry name.
 
-    lstm: HeadingNavEnv. lstm-mpc: HavenNavEnv whose subgoals the MPPI tracker drives. haven, haven-k1 (and
-    any other name): HavenNavEnv with HAVEN's potential-field controller. The history length k is
-    config.candidates.history.
+    lstm: HeadingNavEnv. lstm-mpc: HavenNavEnv whose subgoals the MPPI tracker drives. haven-paper: HavenNavEnv
+    in the paper configuration (common.config.paper_env). haven, haven-k1 (and any other name): HavenNavEnv
+    as `config` says (the default pipeline). The history length k is config.candidates.history.
     """
     if policy == "lstm":
         return HeadingNavEnv(config, map_seeds)
@@ -303,7 +303,7 @@ def make_env(policy: str, config: EnvConfig, map_seeds: Sequence[int] | None = N
         from actors.policies.mppi import MPPITracker
 
         return HavenNavEnv(config, map_seeds, tracker=MPPITracker())
-    return HavenNavEnv(config, map_seeds)
+    return HavenNavEnv(method_env(policy, config), map_seeds)
 
 
 gym.register(id="HeadingNav-v0", entry_point="actors.heading_env:HeadingNavEnv")

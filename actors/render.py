@@ -13,7 +13,7 @@ import numpy as np  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 
 from actors.world import World  # noqa: E402
-from common.features import Candidates  # noqa: E402
+from common.candidates import Candidates  # noqa: E402
 
 
 def draw(ax, world: World, subgoals: list[np.ndarray] | None = None, cands: Candidates | None = None, title: str = "") -> None:

@@ -12,6 +12,17 @@ from actors.world import World
 from common.config import EnvConfig
 
 
+def policy_env(policy: Any, env_cfg: EnvConfig) -> EnvConfig:
+    """The env a subgoal policy runs in: the pipeline its checkpoint records (`env_config`, on `env_cfg`'s
+    world), with histories of its network's length k (e.g. 1 for the memory-less ablation)."""
+    if hasattr(policy, "env_config"):
+        env_cfg = policy.env_config(env_cfg)
+    k = getattr(policy, "history", env_cfg.candidates.history)
+    if k != env_cfg.candidates.history:
+        env_cfg = dataclasses.replace(env_cfg, candidates=dataclasses.replace(env_cfg.candidates, history=k))
+    return env_cfg
+
+
 def run_episode(
     policy: Any,
     subgoal: bool,
@@ -22,11 +33,10 @@ def run_episode(
 ) -> dict[str, float]:
     """One episode of `policy` (a LowLevelPolicy, or a SubgoalPolicy when `subgoal`); optionally a PNG."""
     if subgoal:
-        k = getattr(policy, "history", env_cfg.candidates.history)
-        if k != env_cfg.candidates.history:  # e.g. a k = 1 checkpoint: histories of the network's length
-            env_cfg = dataclasses.replace(env_cfg, candidates=dataclasses.replace(env_cfg.candidates, history=k))
-        env = HavenNavEnv(env_cfg, tracker=getattr(policy, "tracker", None))
+        env = HavenNavEnv(policy_env(policy, env_cfg), tracker=getattr(policy, "tracker", None))
         obs, info = env.reset(options={"map_seed": map_seed, "episode_seed": episode_seed})
+        if hasattr(policy, "attach"):  # the oracle clones the env's world
+            policy.attach(env)
         policy.reset()
         done = False
         while not done:

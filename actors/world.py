@@ -11,6 +11,7 @@ the episode.
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
 from dataclasses import dataclass
@@ -19,7 +20,7 @@ import numpy as np
 import pymunk
 
 from common.config import WorldConfig
-from common.features import centroids
+from common.candidates import centroids
 from common.geometry import (
     EnemyState,
     Obstacles,
@@ -149,22 +150,41 @@ class World:
             self.space.add(shape)
         self.body = pymunk.Body(1.0, float("inf"))
         self.body.position = tuple(cfg.start)
+        self._command = (0.0, 0.0)
+        disc = pymunk.Circle(self.body, cfg.agent_radius)
+        disc.collision_type, disc.friction, disc.elasticity = _AGENT, 0.0, 0.0
+        self.space.add(self.body, disc)
+        self._hook_callbacks()
+
+    def _hook_callbacks(self) -> None:
+        """Bind the body's velocity function and the contact callback to this World (again after a clone)."""
+
         # The command enters as the body's velocity *inside* the step, before the contact solver, so
         # contacts correct it; setting body.velocity before step() would push the disc into obstacles.
-        self._command = (0.0, 0.0)
-
         def apply_command(body, gravity, damping, dt):
             body.velocity = self._command
 
         self.body.velocity_func = apply_command
-        disc = pymunk.Circle(self.body, cfg.agent_radius)
-        disc.collision_type, disc.friction, disc.elasticity = _AGENT, 0.0, 0.0
-        self.space.add(self.body, disc)
 
         def touching(arbiter, space, data):  # pre_solve runs every step the shapes stay in contact
             self._contact = True
 
         self.space.on_collision(_AGENT, None, pre_solve=touching)
+
+    def clone(self, rng: np.random.Generator | None = None) -> "World":
+        """An independent copy of this episode as it is now: the pymunk space (contact state included), the
+        agent, the enemies, the counters. Stepped with the same commands it stays bit-identical to the
+        original; with `rng` its enemies draw their noise from that generator instead of a copy of this
+        world's (the oracle's fair lookahead: the present and the dynamics, not the future)."""
+        new = copy.copy(self)
+        new.space = self.space.copy()
+        new.body = next(b for b in new.space.bodies if b.body_type == pymunk.Body.DYNAMIC)
+        new._hook_callbacks()
+        new.rng = copy.deepcopy(self.rng) if rng is None else rng
+        new._enemy_xy = list(self._enemy_xy)
+        new.trajectory = list(self.trajectory)
+        new.exposed_trace = list(self.exposed_trace)
+        return new
 
     def _spawn_enemies(self) -> None:
         cfg = self.cfg

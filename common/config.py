@@ -79,8 +79,15 @@ class WorldConfig:
 class CandidateConfig:
     """Candidate subgoals, masking and history (SPEC section 2)."""
 
-    max_candidates: int = 9
-    """C: candidates per decision, padded with a validity mask."""
+    generator: str = "cover"
+    """Candidate generator: 'cover' (the default: the goal, cover points around the nearest obstacles, a ring
+    of free-space points; decisions last H steps) or 'paper' (obstacle centroids + goal, SPEC section 2); see
+    common/candidates.py."""
+    features: str = "exposure"
+    """Feature schema: 'exposure' (the default: the SPEC's 16 plus predicted path and cover exposure, cone
+    margin, enemy facing, distance to goal) or 'paper' (the SPEC's 16); see common/features.py."""
+    max_candidates: int = 15
+    """C: candidates per decision, padded with a validity mask (paper: 9)."""
     history: int = 3
     """k: decisions of memory per candidate sequence (k = 1 is the memory-less ablation)."""
     history_mode: str = "chosen"
@@ -95,18 +102,48 @@ class CandidateConfig:
     """A subgoal is reached within this distance of its centroid (m)."""
     approach_reached: float = 0.5
     """... or within this distance of its approach point (m)."""
-    decision_steps: int = 20
-    """H: the high level re-decides after at most this many low-level steps."""
+    decision_steps: int = 8
+    """H: the high level re-decides after at most this many low-level steps (paper: 20; 8 by measurement,
+    docs/evaluation.md: enemy headings drift ~26 deg in 5 s, about the cone's half-angle)."""
+    ring_points: int = 8
+    """cover: free-space points on a ring around the agent (directions fixed in the world frame)."""
+    ring_radius: float = 2.5
+    """cover: radius of that ring (m)."""
+    cover_angles: int = 8
+    """cover: points tried around each obstacle (rays from its centroid); the least seen one is offered."""
+    cover_margin: float = 0.3
+    """cover: gap (m) between the disc and the obstacle surface at a cover point, and the least clearance of
+    any offered point."""
+    cover_range: float = 8.0
+    """cover: obstacles whose surface is farther than this from the agent offer no cover point (m)."""
+    cover_times: tuple[float, ...] = (0.0, 1.0, 2.0, 3.0, 4.0)
+    """cover: times (s) at which predicted enemies are tested against the points around an obstacle."""
+    cover_detour_weight: float = 0.05
+    """cover: per m of detour (agent -> point -> goal minus agent -> goal), against the share of times seen,
+    when picking an obstacle's point."""
+    max_detour: float = 10.0
+    """cover: mask points whose detour exceeds this (m)."""
 
 
 @dataclasses.dataclass
 class RewardConfig:
-    """Per-low-level-step reward terms (SPEC section 3, defaults from the authors' code)."""
+    """Per-low-level-step reward terms (SPEC section 3, defaults from the authors' code).
+
+    shaping 'goal' (the default) pays potential-based shaping on the goal distance instead of the paper's
+    per-leg progress and subgoal bonus, which pay for detours (about 73 per episode under uniform choice
+    against 24.6 for the direct route): gamma Phi(s') - Phi(s) with Phi = -w_potential d_goal, which leaves
+    the optimal policy unchanged (Ng et al., ICML 1999)."""
+
+    shaping: str = "goal"
+    """'goal': potential-based shaping on the goal distance, no w_progress, w_goal_progress or b_subgoal
+    terms; 'paper': those three terms as SPEC section 3 writes them."""
+    w_potential: float = 1.0
+    """shaping 'goal': Phi = -w_potential * d_goal (per m)."""
 
     w_progress: float = 1.0
-    """Weight of subgoal progress d_{t-1}^sub - d_t^sub (per m)."""
+    """shaping 'paper': weight of subgoal progress d_{t-1}^sub - d_t^sub (per m)."""
     w_goal_progress: float = 0.5
-    """Weight of goal progress (per m)."""
+    """shaping 'paper': weight of goal progress (per m)."""
     w_exposed: float = 2.0
     """Penalty per step in which the agent is seen."""
     w_collision: float = 5.0
@@ -114,7 +151,7 @@ class RewardConfig:
     w_time: float = 0.1
     """Penalty per step."""
     b_subgoal: float = 3.0
-    """Bonus on reaching the subgoal."""
+    """shaping 'paper': bonus on reaching the subgoal."""
     b_goal: float = 200.0
     """Bonus on reaching the goal."""
     p_fail: float = -200.0
@@ -161,6 +198,43 @@ class ControllerConfig:
 
 
 @dataclasses.dataclass
+class TrackerConfig:
+    """The hiding tracker (actors/tracker.py), the default's low-level controller: a fan of velocity targets
+    rolled out over a short horizon, costed by progress, predicted exposure, obstacles and smoothness."""
+
+    directions: int = 12
+    """Headings in the fan (each at the speed cap, and at half of it with `half_speed`, plus a stop)."""
+    half_speed: bool = False
+    """Also try every heading at half the speed cap."""
+    exposure_times: tuple[float, ...] = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0)
+    """Times (s) at which rollout points are tested against predicted enemies; the last is the rollout
+    horizon: long enough to see a cone sweep toward the agent (enemy headings drift ~26 deg in 5 s)."""
+    replan_steps: int = 2
+    """Low-level steps a planned velocity target is held (the command still follows it every step)."""
+    contact_horizon: float = 1.5
+    """Seconds of each rollout tested for obstacle proximity and contact."""
+    response: float = 0.75
+    """Per-step share of the old velocity left when tracking a constant velocity target (the first-order
+    model of the smoothed, bounded integrator the rollouts use)."""
+    w_progress: float = 1.0
+    """Weight of the progress term (1 = no progress toward the subgoal, 0 = full speed straight at it)."""
+    w_exposure: float = 12.0
+    """Weight of the time-weighted fraction of rollout points predicted seen."""
+    w_obstacle: float = 2.0
+    """Weight of the mean squared hinge max(0, 1 - gap / safe_gap)^2."""
+    collision_cost: float = 10.0
+    """Added for a rollout whose disc would touch an obstacle or wall."""
+    safe_gap: float = 0.3
+    """Gap (m) between the disc and obstacles below which proximity costs."""
+    w_smooth: float = 0.05
+    """Weight of the squared change from the current velocity ((m/s)^2)."""
+    command_limit: float = 2.0
+    """|u| bound as a multiple of v_max (the potential field's attraction uses the same)."""
+    corner_margin: float = 0.5
+    """With an obstacle in the straight way, steer for its corner pushed out by the disc plus this (m)."""
+
+
+@dataclasses.dataclass
 class ZenohConfig:
     """Zenoh session: where the learner listens, where actors connect, the key namespace."""
 
@@ -184,8 +258,11 @@ class ModelConfig:
     arch: str = "dtqn"
     """'dtqn' (HAVEN's transformer) or 'lstm' (the LSTM baselines: d_model = LSTM width, n_layers = stacked
     LSTM layers, dim_feedforward = head width, n_heads unused); see common/lstm_model.py."""
-    n_features: int = 16
-    """Per-candidate feature size (the SPEC's 16-D schema)."""
+    features: str = "exposure"
+    """Feature schema the network reads (common/features.py): its names fix the normalization. The learner
+    sets it (and n_features) from the env its method trains in."""
+    n_features: int = 21
+    """Per-candidate feature size: the schema's length (exposure 21, paper 16)."""
     history: int = 3
     """k: sequence length; must equal CandidateConfig.history."""
     d_model: int = 64
@@ -254,6 +331,32 @@ class EnvConfig:
     candidates: CandidateConfig = dataclasses.field(default_factory=CandidateConfig)
     reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
     controller: ControllerConfig = dataclasses.field(default_factory=ControllerConfig)
+    """The potential-field controller (tracker 'pf', and the pf-fov baseline)."""
+    tracker: str = "hiding"
+    """Low-level tracker of the subgoal methods: 'hiding' (the default, actors/tracker.py) or 'pf' (the
+    paper's potential field, actors/controller.py)."""
+    hiding: TrackerConfig = dataclasses.field(default_factory=TrackerConfig)
+    """The hiding tracker."""
+
+
+TRACKERS = ("hiding", "pf")
+
+
+def paper_env(env: EnvConfig) -> EnvConfig:
+    """SPEC sections 2-3 exactly as written, on `env`'s world (SPEC section 7's `paper` configuration):
+    obstacle centroids + goal (C = 9), the 16-D schema, the paper's reward, H = 20, the potential field."""
+    candidates = dataclasses.replace(env.candidates, generator="paper", features="paper", max_candidates=9, decision_steps=20)
+    reward = dataclasses.replace(env.reward, shaping="paper")
+    return dataclasses.replace(env, candidates=candidates, reward=reward, tracker="pf")
+
+
+PAPER_METHODS = ("haven-paper",)
+"""Methods that run (and train) in the `paper` configuration whatever the env config says."""
+
+
+def method_env(policy: str, env: EnvConfig) -> EnvConfig:
+    """The env a method runs in: the paper configuration for PAPER_METHODS, `env` for every other."""
+    return paper_env(env) if policy in PAPER_METHODS else env
 
 
 @dataclasses.dataclass

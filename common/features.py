@@ -1,4 +1,14 @@
-"""Candidate subgoals, their masks, the 16-D feature schema and the k-step history (SPEC section 2).
+"""Per-candidate feature schemas and the k-step history (SPEC sections 2 and 7).
+
+- `paper`: the SPEC's 16-D schema, exactly as section 2 writes it.
+- `exposure` (the default): those 16, then five that see what decides exposure (the paper's are blind to
+  it: n_vis is 0 for every candidate the FoV mask lets through, and no enemy heading or velocity enters):
+  `path_seen`, the share of the next `FEATURE_TIMES` at which the agent, going straight to the candidate at
+  the speed cap, would be seen by enemies moved on at constant velocity (only the times still under way);
+  `stay_seen`, the same for the candidate's own point at every one of those times (how good a cover it
+  is); `cone_margin`, the distance from the candidate to the nearest enemy sector (negative inside one);
+  `enemy_facing`, the cosine between the nearest enemy's heading and its direction to the candidate;
+  `d_cand_goal`, the candidate's distance to the goal.
 
 Pure functions of what the robot knows (its pose, the goal, obstacle polygons, enemy states), shared by the
 2D actors and the 3D bridge so both feed the DTQN the same numbers.
@@ -6,106 +16,35 @@ Pure functions of what the robot knows (its pose, the goal, obstacle polygons, e
 
 from __future__ import annotations
 
-import math
 from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 
-from common.config import CandidateConfig
-from common.geometry import EnemyState, Obstacles, points_in, seen_by
+from common.candidates import Candidates
+from common.geometry import EnemyState, Obstacles, predicted_seen, seen_by
 
 FEATURE_NAMES = (
     "x", "y", "vx", "vy", "gx-x", "gy-y", "d_goal", "cx", "cy", "cx-x", "cy-y", "d_cand",
     "n_enemy", "d_min_enemy", "n_vis", "seen",
 )  # fmt: skip
 N_FEATURES = len(FEATURE_NAMES)
+EXPOSURE_FEATURE_NAMES = FEATURE_NAMES + ("path_seen", "stay_seen", "cone_margin", "enemy_facing", "d_cand_goal")
+FEATURE_SCHEMAS: dict[str, tuple[str, ...]] = {"paper": FEATURE_NAMES, "exposure": EXPOSURE_FEATURE_NAMES}
+"""Feature names by schema name; a checkpoint records its schema's name and names."""
+FEATURE_TIMES = tuple(0.5 * j for j in range(1, 11))
+"""Prediction times (s) of path_seen and stay_seen."""
+#: cone_margin is clipped to +-this (m): farther from every sector than this is as safe as it gets.
+MARGIN_CLIP = 5.0
+
+
+def feature_names(schema: str) -> tuple[str, ...]:
+    """The names of a feature schema, in order."""
+    try:
+        return FEATURE_SCHEMAS[schema]
+    except KeyError:
+        raise ValueError(f"unknown feature schema {schema!r}; known: {', '.join(FEATURE_SCHEMAS)}") from None
 #: d_min_enemy when there are no enemies: farther than anything in the 20 x 20 m workspace.
 NO_ENEMY_DISTANCE = 30.0
-
-
-@dataclass(frozen=True)
-class Candidates:
-    """Up to C candidate subgoals: slot 0 is the goal, then obstacles nearest first, then padding."""
-
-    points: np.ndarray
-    """(C, 2) obstacle centroid (the goal for slot 0); zeros in padded slots."""
-    approach: np.ndarray
-    """(C, 2) where visibility is tested and where arrival counts: boundary point nearest the agent, pushed
-    out by agent radius + margin (the goal itself for the goal)."""
-    mask: np.ndarray
-    """(C,) bool: valid to choose."""
-    obstacle: np.ndarray
-    """(C,) index of the obstacle behind each slot, -1 for the goal and padding."""
-
-    @property
-    def count(self) -> int:
-        return len(self.mask)
-
-
-def centroids(polygons: list[np.ndarray]) -> np.ndarray:
-    """Area centroids of simple polygons (shoelace), (N, 2)."""
-    out = np.zeros((len(polygons), 2))
-    for i, poly in enumerate(polygons):
-        x, y = poly[:, 0], poly[:, 1]
-        xn, yn = np.roll(x, -1), np.roll(y, -1)
-        c = x * yn - xn * y
-        area = c.sum() / 2
-        out[i] = ((x + xn) * c).sum() / (6 * area), ((y + yn) * c).sum() / (6 * area)
-    return out
-
-
-def make_candidates(
-    agent_pos: np.ndarray,
-    goal: np.ndarray,
-    obstacles: Obstacles,
-    obstacle_centroids: np.ndarray,
-    visible_region,
-    cfg: CandidateConfig,
-    agent_radius: float,
-) -> Candidates:
-    """Candidates and their validity mask by SPEC section 2's rules.
-
-    Masked: an obstacle candidate closer than `min_distance` to the agent, one farther from the agent than
-    the goal is, a near-duplicate of an earlier valid candidate, one whose approach point lies in the union
-    of current enemy visibility polygons (`visible_region`: that union as a shapely geometry, or the
-    polygons themselves, see `points_in`). The goal is never masked, so there is always a valid action.
-
-    Also masked: a candidate already reached (within `subgoal_reached` of its centroid or `approach_reached`
-    of its approach point). Beside a large obstacle the centroid can be more than `min_distance` away while
-    the approach point is where the agent stands; choosing it would end the decision after one step and pay
-    the subgoal bonus for standing still, over and over.
-    """
-    C = cfg.max_candidates
-    points = np.zeros((C, 2))
-    approach = np.zeros((C, 2))
-    mask = np.zeros(C, dtype=bool)
-    owner = np.full(C, -1)
-    points[0] = approach[0] = goal
-    mask[0] = True
-    d_goal = float(np.hypot(*(goal - agent_pos)))
-    if len(obstacles):
-        d_cent = np.hypot(*(obstacle_centroids - agent_pos).T)
-        order = np.argsort(d_cent, kind="stable")[: C - 1]
-        nearest, dist = obstacles.nearest(agent_pos)
-        nearest, dist = nearest[0, order], dist[0, order]
-        out = agent_pos - nearest
-        out /= np.maximum(np.hypot(*out.T), 1e-9)[:, None]
-        n = len(order)
-        points[1 : n + 1] = obstacle_centroids[order]
-        approach[1 : n + 1] = nearest + out * (agent_radius + cfg.approach_margin)
-        owner[1 : n + 1] = order
-        d = d_cent[order]
-        d_approach = np.hypot(*(approach[1 : n + 1] - agent_pos).T)
-        valid = (d >= cfg.min_distance) & (d <= d_goal)
-        valid &= (d > cfg.subgoal_reached) & (d_approach > cfg.approach_reached)
-        valid &= ~points_in(visible_region, approach[1 : n + 1])
-        kept = [tuple(points[0].tolist())]
-        for i, (x, y) in enumerate(points[1 : n + 1].tolist(), start=1):
-            if valid[i - 1] and all(math.hypot(x - kx, y - ky) >= cfg.duplicate_distance for kx, ky in kept):
-                mask[i] = True
-                kept.append((x, y))
-    return Candidates(points, approach, mask, owner)
 
 
 def candidate_features(
@@ -116,8 +55,12 @@ def candidate_features(
     enemies: EnemyState,
     occluders: Obstacles | np.ndarray,
     seen: bool,
+    schema: str = "paper",
+    enemy_velocity: np.ndarray | None = None,
+    v_max: float = 1.0,
 ) -> np.ndarray:
-    """(C, 16) float32 features in the SPEC's order; padded slots are zeros.
+    """(C, F) float32 features of `schema` in its order; padded slots are zeros. The exposure schema also
+    needs the enemies' velocities and the speed cap.
 
     n_vis and d_min_enemy are measured at each candidate's approach point (SPEC section 2): a centroid lies
     inside its own obstacle, so nothing ever sees it. `occluders` are the obstacles (an `Obstacles`, or their
@@ -143,8 +86,63 @@ def candidate_features(
     else:
         f[:, 13] = NO_ENEMY_DISTANCE
     f[:, 15] = float(seen)
+    if schema != "paper":
+        feature_names(schema)  # an unknown schema is an error, not the paper's
+        if enemy_velocity is None:
+            raise ValueError(f"the {schema!r} feature schema needs enemy_velocity")
+        f = np.concatenate([f, exposure_features(agent_pos, goal, cands, enemies, enemy_velocity, occluders, v_max)], axis=1)
     f[~present] = 0.0
     return f.astype(np.float32)
+
+
+def exposure_features(
+    agent_pos: np.ndarray,
+    goal: np.ndarray,
+    cands: Candidates,
+    enemies: EnemyState,
+    enemy_velocity: np.ndarray,
+    occluders: Obstacles | np.ndarray,
+    v_max: float,
+) -> np.ndarray:
+    """(C, 5) path_seen, stay_seen, cone_margin, enemy_facing, d_cand_goal (see the module docstring),
+    measured at each candidate's approach point."""
+    target = cands.approach
+    C = len(target)
+    out = np.zeros((C, 5))
+    out[:, 4] = np.hypot(*(np.asarray(goal) - target).T)
+    if enemies.count == 0:
+        out[:, 2] = MARGIN_CLIP
+        return out
+    edges = occluders.edges if isinstance(occluders, Obstacles) else np.asarray(occluders, dtype=float)
+    times = np.asarray(FEATURE_TIMES)
+    rel = target - agent_pos
+    dist = np.hypot(rel[:, 0], rel[:, 1])
+    unit = rel / np.maximum(dist, 1e-9)[:, None]
+    travelled = np.minimum(v_max * times[None], dist[:, None])  # (C, T)
+    moving = v_max * times[None] < dist[:, None]
+    path = agent_pos + travelled[..., None] * unit[:, None]
+    stay = np.repeat(target[:, None], len(times), axis=1)
+    seen = predicted_seen(np.concatenate([path, stay]), times, enemies, enemy_velocity, edges)
+    on_way = (seen[:C] & moving).sum(axis=1)
+    out[:, 0] = np.where(moving.any(axis=1), on_way / np.maximum(moving.sum(axis=1), 1), 0.0)
+    out[:, 1] = seen[C:].mean(axis=1)
+    # Nearest sector, ignoring occlusion: inside, the way out (radially or across the nearer edge); outside,
+    # the lateral distance beyond the aperture or the radial distance beyond the range, whichever is larger.
+    d = target[:, None] - enemies.pos[None]  # (C, M, 2)
+    r = np.maximum(np.hypot(d[..., 0], d[..., 1]), 1e-9)
+    cos_h, sin_h, _ = enemies.trig
+    along = (d[..., 0] * np.array(cos_h) + d[..., 1] * np.array(sin_h)) / r
+    angle = np.arccos(np.clip(along, -1.0, 1.0))
+    half = np.asarray(enemies.aperture, dtype=float) / 2
+    R = enemies.fov_range
+    inside = (r <= R) & (angle <= half)
+    margin_in = -np.minimum(R - r, r * np.sin(np.minimum(half - angle, np.pi / 2)))
+    margin_out = np.maximum(r * np.sin(np.clip(angle - half, 0.0, np.pi / 2)), r - R)
+    margin = np.where(inside, margin_in, margin_out)
+    out[:, 2] = np.clip(margin.min(axis=1), -MARGIN_CLIP, MARGIN_CLIP)
+    nearest = r.argmin(axis=1)
+    out[:, 3] = along[np.arange(C), nearest]
+    return out
 
 
 class History:

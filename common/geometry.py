@@ -144,6 +144,48 @@ def seen_by(points: np.ndarray, enemies: EnemyState, occluders: "np.ndarray | Ob
     return out
 
 
+def predicted_seen(
+    points: np.ndarray,
+    times: np.ndarray,
+    enemies: EnemyState,
+    enemy_velocity: np.ndarray,
+    occluders: np.ndarray,
+) -> np.ndarray:
+    """(K, T) bool: point (k, t) would be seen by an enemy moved on at constant velocity for times[t] seconds.
+
+    The same sensing test as `common.geometry.seen_by` (sector or ring, then line of sight through the
+    occluders), with each time step's points tested against that step's predicted enemies; times of zero
+    give the current FoV union, which the ray-cast visibility polygons approximate.
+    """
+    points = np.asarray(points, dtype=float)
+    K, T = points.shape[:2]
+    seen = np.zeros((K, T), dtype=bool)
+    if enemies.count == 0 or K * T == 0:
+        return seen
+    times = np.asarray(times, dtype=float)
+    # Drop the enemies that cannot reach any point within their sensing range (a cheap bound first).
+    flat = points.reshape(-1, 2)
+    centre = flat.mean(axis=0)
+    spread = np.sqrt(((flat - centre) ** 2).sum(axis=1).max())
+    travel = np.hypot(*enemy_velocity.T) * np.abs(times).max()
+    near = np.hypot(*(enemies.pos - centre).T) - spread - travel <= max(enemies.fov_range, enemies.ring_range)
+    if not near.any():
+        return seen
+    pos, vel, heading, aperture = enemies.pos[near], enemy_velocity[near], enemies.heading[near], enemies.aperture[near]
+    epos = pos[None] + times[:, None, None] * vel[None]  # (T, M, 2)
+    rx = points[:, :, None, 0] - epos[None, :, :, 0]  # (K, T, M)
+    ry = points[:, :, None, 1] - epos[None, :, :, 1]
+    dist = np.hypot(rx, ry)
+    along = rx * np.cos(heading) + ry * np.sin(heading)
+    in_sector = (dist <= enemies.fov_range) & (along >= dist * np.cos(aperture / 2))
+    ki, ti, mi = np.nonzero(in_sector | (dist <= enemies.ring_range))
+    if len(ki) == 0:
+        return seen
+    blocked = segments_blocked(epos[ti, mi], points[ki, ti], occluders)
+    seen[ki[~blocked], ti[~blocked]] = True
+    return seen
+
+
 def sees_point(
     ex: float, ey: float, hx: float, hy: float, cos_half: float, fov_range: float, ring_range: float,
     px: float, py: float, obstacles: "Obstacles",
@@ -335,9 +377,25 @@ class Obstacles:
             self._space.add(shape)
             self._index[shape] = i
         self._filter = pymunk.ShapeFilter()
+        self._around: dict[tuple[int, float], np.ndarray] = {}
 
     def __len__(self) -> int:
         return len(self.polygons)
+
+    def around(self, n_angles: int, offset: float) -> np.ndarray:
+        """(N, n_angles, 2) points around each obstacle: along rays from its vertex mean (inside a convex
+        polygon) at evenly spaced angles, `offset` beyond its boundary. Computed once per (n_angles, offset)."""
+        key = (n_angles, float(offset))
+        if key not in self._around:
+            angles = 2 * np.pi * np.arange(n_angles) / n_angles
+            unit = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+            rings = []
+            for poly in self.polygons:
+                centre = poly.mean(axis=0)
+                reach = cast_rays(centre, angles, 1e3, polygon_edges([poly]))
+                rings.append(centre + (reach + offset)[:, None] * unit)
+            self._around[key] = np.array(rings).reshape(len(self.polygons), n_angles, 2)
+        return self._around[key]
 
     def blocked(self, ax: float, ay: float, bx: float, by: float) -> bool:
         """Whether the segment a -> b crosses an obstacle edge (`segments_blocked` for one segment, the same
@@ -357,6 +415,26 @@ class Obstacles:
                 if _END_TOL < t < 1 - _END_TOL and 0 <= (apx * dy - apy * dx) / denom <= 1:
                     return True
         return False
+
+    def blocking(self, ax: float, ay: float, bx: float, by: float) -> list[int]:
+        """Indices of the obstacles whose edges the segment a -> b crosses (`blocked`, per obstacle)."""
+        dx, dy = bx - ax, by - ay
+        lox, hix = (ax, bx) if ax <= bx else (bx, ax)
+        loy, hiy = (ay, by) if ay <= by else (by, ay)
+        out = []
+        for i, (x0, y0, x1, y1, edges) in enumerate(self._boxes):
+            if x0 > hix or x1 < lox or y0 > hiy or y1 < loy:
+                continue
+            for px, py, ex, ey in edges:
+                denom = dx * ey - dy * ex
+                if abs(denom) < _EPS:
+                    continue
+                apx, apy = px - ax, py - ay
+                t = (apx * ey - apy * ex) / denom
+                if _END_TOL < t < 1 - _END_TOL and 0 <= (apx * dy - apy * dx) / denom <= 1:
+                    out.append(i)
+                    break
+        return out
 
     def _maybe_within(self, x: float, y: float, max_distance: float) -> bool:
         """Whether some obstacle's bounding box comes within max_distance of (x, y): a cheap pre-check that

@@ -42,7 +42,8 @@ from torch import nn
 from common.checkpoint import CheckpointError, load_checkpoint
 from common.config import ModelConfig
 from common.model import (
-    DEFAULT_FEATURE_OFFSETS, DEFAULT_FEATURE_SCALES, DTQN, check_obs_shapes, model_from_dict, register_feature_normalization,
+    DEFAULT_FEATURE_OFFSETS, DEFAULT_FEATURE_SCALES, DTQN, check_obs_shapes, feature_normalization, model_from_dict,
+    register_feature_normalization,
 )
 
 ARCHS = ("dtqn", "lstm")
@@ -80,8 +81,8 @@ class LSTMQNetwork(nn.Module):
     def __init__(
         self,
         cfg: ModelConfig | None = None,
-        feature_offsets: tuple[float, ...] = DEFAULT_FEATURE_OFFSETS,
-        feature_scales: tuple[float, ...] = DEFAULT_FEATURE_SCALES,
+        feature_offsets: tuple[float, ...] | None = None,
+        feature_scales: tuple[float, ...] | None = None,
     ) -> None:
         super().__init__()
         self.cfg = cfg = cfg if cfg is not None else ModelConfig(arch="lstm")
@@ -93,7 +94,8 @@ class LSTMQNetwork(nn.Module):
             raise ValueError(f"model sizes must be positive: {cfg}")
         if not 0.0 <= cfg.dropout < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {cfg.dropout}")
-        register_feature_normalization(self, cfg.n_features, feature_offsets, feature_scales)
+        offsets, scales = feature_normalization(cfg.features)
+        register_feature_normalization(self, cfg.n_features, feature_offsets or offsets, feature_scales or scales)
         self.register_buffer("steps", torch.arange(cfg.history), persistent=False)
         self.embed = nn.Linear(cfg.n_features, cfg.d_model)
         self.lstm = nn.LSTM(

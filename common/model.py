@@ -37,7 +37,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from common.config import ModelConfig
-from common.features import FEATURE_NAMES
+from common.features import FEATURE_NAMES, feature_names
 
 
 # Workspace [-5, 15]^2 (centre 5, half-width 10), speeds <= 1 m/s, displacements within +-20 m, distances
@@ -47,11 +47,19 @@ _NORMALIZATION: dict[str, tuple[float, float]] = {
     "gx-x": (0.0, 10.0), "gy-y": (0.0, 10.0), "d_goal": (0.0, 10.0),
     "cx": (5.0, 10.0), "cy": (5.0, 10.0), "cx-x": (0.0, 10.0), "cy-y": (0.0, 10.0), "d_cand": (0.0, 10.0),
     "n_enemy": (0.0, 5.0), "d_min_enemy": (0.0, 10.0), "n_vis": (0.0, 5.0), "seen": (0.0, 1.0),
+    "path_seen": (0.0, 1.0), "stay_seen": (0.0, 1.0), "cone_margin": (0.0, 2.5), "enemy_facing": (0.0, 1.0),
+    "d_cand_goal": (0.0, 10.0),
 }  # fmt: skip
 DEFAULT_FEATURE_OFFSETS: tuple[float, ...] = tuple(_NORMALIZATION[n][0] for n in FEATURE_NAMES)
 """Subtracted from each raw feature before scaling (the workspace centre for absolute positions)."""
 DEFAULT_FEATURE_SCALES: tuple[float, ...] = tuple(_NORMALIZATION[n][1] for n in FEATURE_NAMES)
 """Fixed per-feature divisors applied after the offset."""
+
+
+def feature_normalization(schema: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(offsets, scales) of a feature schema (common.features.FEATURE_SCHEMAS), in its order."""
+    names = feature_names(schema)
+    return tuple(_NORMALIZATION[n][0] for n in names), tuple(_NORMALIZATION[n][1] for n in names)
 
 _PACK_MIN_SEQUENCES = 32
 """Below this many candidate sequences (e.g. one observation at act time) the dozen extra small ops of the
@@ -111,7 +119,7 @@ def register_feature_normalization(
 
 
 class DTQN(nn.Module):
-    """Deep Transformer Q-Network: per-candidate history (k, 16) -> one Q value, read at the last position.
+    """Deep Transformer Q-Network: per-candidate history (k, F) -> one Q value, read at the last position.
 
     With history_mode "chosen" the first k-1 positions (the chosen subgoals) are the same for every candidate
     of an observation, and under causal attention so are their hidden states. When that holds for the whole
@@ -125,15 +133,17 @@ class DTQN(nn.Module):
     def __init__(
         self,
         cfg: ModelConfig | None = None,
-        feature_offsets: tuple[float, ...] = DEFAULT_FEATURE_OFFSETS,
-        feature_scales: tuple[float, ...] = DEFAULT_FEATURE_SCALES,
+        feature_offsets: tuple[float, ...] | None = None,
+        feature_scales: tuple[float, ...] | None = None,
     ) -> None:
+        """Feature offsets and scales default to those of cfg.features' schema."""
         super().__init__()
         self.cfg = cfg = cfg if cfg is not None else ModelConfig()
         _validate_config(cfg)
         if cfg.arch != "dtqn":
             raise ValueError(f"DTQN needs ModelConfig.arch 'dtqn', got {cfg.arch!r} (common.lstm_model.build_model builds any arch)")
-        register_feature_normalization(self, cfg.n_features, feature_offsets, feature_scales)
+        offsets, scales = feature_normalization(cfg.features)
+        register_feature_normalization(self, cfg.n_features, feature_offsets or offsets, feature_scales or scales)
         k = cfg.history
         self.register_buffer("causal", torch.ones(k, k, dtype=torch.bool).tril(), persistent=False)
         self.register_buffer("diagonal", torch.eye(k, dtype=torch.bool), persistent=False)
@@ -385,6 +395,12 @@ def _validate_config(cfg: ModelConfig) -> None:
     too_big = {name: getattr(cfg, name) for name, top in limits.items() if getattr(cfg, name) > top}
     if too_big:
         raise ValueError(f"model sizes beyond the supported limits {limits}: {too_big}")
+    try:
+        width = len(feature_names(cfg.features))
+    except ValueError as exc:
+        raise ValueError(f"ModelConfig.features: {exc}") from None
+    if width != cfg.n_features:
+        raise ValueError(f"the {cfg.features!r} feature schema has {width} features, the model reads {cfg.n_features}")
     if cfg.arch == "dtqn" and cfg.d_model % cfg.n_heads:
         raise ValueError(f"d_model ({cfg.d_model}) must be divisible by n_heads ({cfg.n_heads})")
     if not 0.0 <= cfg.dropout < 1.0:

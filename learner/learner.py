@@ -8,6 +8,7 @@ serial mode (LocalLink). Everything that must survive a restart is in `checkpoin
 from __future__ import annotations
 
 import collections
+import dataclasses
 import logging
 import math
 import time
@@ -18,9 +19,11 @@ import numpy as np
 import torch
 
 from common.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from common.config import LearnerConfig, to_dict
+from common.config import LearnerConfig, method_env, to_dict
+from common.features import feature_names
 from common.lstm_model import LSTM_METHODS, build_model
 from common.model import model_to_dict
+from common.pipeline import pipeline_record
 from common.wire import REASONS, WireError, decode_episode, decode_transitions, encode_stats, encode_weights, item_shapes
 from learner.dqn import DoubleDQN
 from learner.replay import PrioritizedReplay, ReplayFileError, SamplesPerInsertLimiter
@@ -31,13 +34,23 @@ BASELINE_POLICY = "pf-fov"
 """The evaluator's reference method on the validation maps (what the learning curve is compared with)."""
 
 
+def resolve_model(cfg: LearnerConfig) -> LearnerConfig:
+    """The config with the model's feature schema (and width) set from the env its method trains in: the
+    heading env of the end-to-end LSTM reads 16 features with the paper's scales."""
+    schema = "paper" if cfg.actor.policy == "lstm" else method_env(cfg.actor.policy, cfg.actor.env).candidates.features
+    model = dataclasses.replace(cfg.model, features=schema, n_features=len(feature_names(schema)))
+    return dataclasses.replace(cfg, model=model)
+
+
 class Learner:
     def __init__(self, cfg: LearnerConfig, link, run_dir: str | Path, recorder=None, metrics=None):
+        cfg = resolve_model(cfg)
         self.cfg = cfg
         self.link = link
         self.run_dir = Path(run_dir)
         self.recorder = recorder
         self.metrics = metrics
+        self.env = method_env(cfg.actor.policy, cfg.actor.env)
         if cfg.model.history != cfg.actor.env.candidates.history:
             raise ValueError(
                 f"model.history ({cfg.model.history}) must equal actor.env.candidates.history ({cfg.actor.env.candidates.history})"
@@ -50,7 +63,7 @@ class Learner:
         torch.manual_seed(cfg.seed)
         self.dqn = DoubleDQN(build_model(cfg.model), cfg.dqn)
         self.k = cfg.model.history
-        self.C = cfg.actor.env.candidates.max_candidates
+        self.C = self.env.candidates.max_candidates
         shapes = item_shapes(n_candidates=self.C, history=self.k, n_features=cfg.model.n_features)
         self.fields = {name: (shape, dtype) for name, (dtype, shape) in shapes.items() if name != "priority"}
         self.replay = PrioritizedReplay(cfg.replay, self.fields, seed=cfg.seed)
@@ -95,7 +108,9 @@ class Learner:
             self.received += 1
             try:
                 actor = self._actor_of(key)
-                batch = decode_transitions(payload, history=self.k, n_candidates=self.C, expected_actor=actor)
+                batch = decode_transitions(
+                    payload, history=self.k, n_candidates=self.C, n_features=self.cfg.model.n_features, expected_actor=actor
+                )
             except WireError as exc:
                 self.dropped[exc.reason] += 1
                 continue
@@ -271,6 +286,7 @@ class Learner:
             },
             "replay_file": None,
             "config": to_dict(self.cfg),
+            "pipeline": pipeline_record(self.env),
         }
         if self.cfg.save_replay:
             state["replay_file"] = f"replay-{self.checkpoints_written:06d}.npz"

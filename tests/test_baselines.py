@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from actors.policies import make_policy
-from actors.policies._planning import Clearance, Dynamics, exposure, inverse_smoothing
+from actors.policies._planning import Clearance, Dynamics, inverse_smoothing
 from actors.policies.base import run_low_level
 from actors.policies.dwa import (
     DWAPolicy,
@@ -36,7 +36,7 @@ from actors.policies.vfh import (
 )
 from actors.world import World
 from common.config import WorldConfig
-from common.geometry import EnemyState, Obstacles, seen_by
+from common.geometry import EnemyState, Obstacles, predicted_seen, seen_by
 
 EMPTY = WorldConfig(n_obstacles=(0, 0), n_enemies=(0, 0))
 FAR = (-50.0, -50.0, 50.0, 50.0)  # bounds whose walls stay out of every hand-built scene
@@ -121,7 +121,7 @@ def test_clearance_and_exposure_agree_with_the_geometry_module():
     reference = np.minimum(world.obstacles.signed_distance(pts), clearance.walls(pts))
     np.testing.assert_allclose(clearance(pts), reference, atol=1e-9)
     assert (clearance(pts) < 0).any()  # some points fall inside obstacles
-    seen = exposure(pts.reshape(30, 50, 2), np.zeros(50), world.enemies, world.enemy_velocity, world.obstacle_edges)
+    seen = predicted_seen(pts.reshape(30, 50, 2), np.zeros(50), world.enemies, world.enemy_velocity, world.obstacle_edges)
     expected = seen_by(pts, world.enemies, world.obstacle_edges).any(axis=1)
     np.testing.assert_array_equal(seen.ravel(), expected)
     assert expected.sum() > 20
@@ -131,7 +131,7 @@ def test_exposure_predicts_moving_enemies():
     e = enemy(0.0, 0.0, 0.0)
     point = np.array([[[0.0, 4.0], [0.0, 4.0]]])  # (1, 2, 2): the same point now and in 10 s
     moving_up = np.array([[0.0, 0.3]])
-    seen = exposure(point, np.array([0.0, 10.0]), e, moving_up, np.zeros((0, 2, 2)))
+    seen = predicted_seen(point, np.array([0.0, 10.0]), e, moving_up, np.zeros((0, 2, 2)))
     np.testing.assert_array_equal(seen, [[False, True]])  # the enemy arrives within its ring
 
 
@@ -299,7 +299,7 @@ def test_dwa_cost_terms_rank_hand_made_options():
     e = enemy(0.0, 3.0, -math.pi / 2)  # looking down at the x axis
     arcs, _ = arc_rollouts(np.zeros(2), np.zeros(2), 0.0, np.array([1.0, 1.0]), np.zeros(2), 0.25, 8)
     arcs[1] += np.array([0.0, 6.0])  # the same arc, behind the enemy
-    hidden, seen = exposure_cost(exposure(arcs, np.full(8, 0.0), e, np.zeros((1, 2)), np.zeros((0, 2, 2))))[::-1]
+    hidden, seen = exposure_cost(predicted_seen(arcs, np.full(8, 0.0), e, np.zeros((1, 2)), np.zeros((0, 2, 2))))[::-1]
     assert hidden < seen and seen > 0.5
 
 

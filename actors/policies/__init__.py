@@ -20,7 +20,9 @@ LOW_LEVEL = {
 }
 SUBGOAL = {
     "haven": "actors.policies.haven:HavenPolicy",
+    "haven-paper": "actors.policies.haven:HavenPolicy",
     "haven-k1": "actors.policies.haven:HavenPolicy",
+    "oracle": "actors.policies.oracle:OraclePolicy",
     "lstm-mpc": "actors.policies.lstm_mpc:LSTMMPCPolicy",
 }
 METHODS = tuple(LOW_LEVEL) + tuple(SUBGOAL)
@@ -36,4 +38,6 @@ def make_policy(name: str, **kwargs: Any):
     """Build a policy by name; kwargs go to its constructor."""
     is_subgoal_policy(name)
     module, cls = (LOW_LEVEL.get(name) or SUBGOAL[name]).split(":")
+    if cls == "HavenPolicy":  # one class, several configurations: the name says which
+        kwargs = {"method": name, **kwargs}
     return getattr(importlib.import_module(module), cls)(**kwargs)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.config import WorldConfig
-from common.geometry import EnemyState, Obstacles, segments_blocked
+from common.geometry import Obstacles
 
 #: Half thickness of the world's wall segments (actors/world.py builds them with radius 0.05 m).
 WALL_RADIUS = 0.05
@@ -163,48 +163,6 @@ class Clearance:
         starts = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
         inside = np.logical_and.reduceat(left, starts, axis=1).any(axis=1)
         return np.where(inside, -dist, dist)
-
-
-def exposure(
-    points: np.ndarray,
-    times: np.ndarray,
-    enemies: EnemyState,
-    enemy_velocity: np.ndarray,
-    occluders: np.ndarray,
-) -> np.ndarray:
-    """(K, T) bool: point (k, t) would be seen by an enemy moved on at constant velocity for times[t] seconds.
-
-    The same sensing test as `common.geometry.seen_by` (sector or ring, then line of sight through the
-    occluders), with each time step's points tested against that step's predicted enemies; times of zero
-    give the current FoV union, which the ray-cast visibility polygons approximate.
-    """
-    points = np.asarray(points, dtype=float)
-    K, T = points.shape[:2]
-    seen = np.zeros((K, T), dtype=bool)
-    if enemies.count == 0 or K * T == 0:
-        return seen
-    times = np.asarray(times, dtype=float)
-    # Drop the enemies that cannot reach any point within their sensing range (a cheap bound first).
-    flat = points.reshape(-1, 2)
-    centre = flat.mean(axis=0)
-    spread = np.sqrt(((flat - centre) ** 2).sum(axis=1).max())
-    travel = np.hypot(*enemy_velocity.T) * np.abs(times).max()
-    near = np.hypot(*(enemies.pos - centre).T) - spread - travel <= max(enemies.fov_range, enemies.ring_range)
-    if not near.any():
-        return seen
-    pos, vel, heading, aperture = enemies.pos[near], enemy_velocity[near], enemies.heading[near], enemies.aperture[near]
-    epos = pos[None] + times[:, None, None] * vel[None]  # (T, M, 2)
-    rx = points[:, :, None, 0] - epos[None, :, :, 0]  # (K, T, M)
-    ry = points[:, :, None, 1] - epos[None, :, :, 1]
-    dist = np.hypot(rx, ry)
-    along = rx * np.cos(heading) + ry * np.sin(heading)
-    in_sector = (dist <= enemies.fov_range) & (along >= dist * np.cos(aperture / 2))
-    ki, ti, mi = np.nonzero(in_sector | (dist <= enemies.ring_range))
-    if len(ki) == 0:
-        return seen
-    blocked = segments_blocked(epos[ti, mi], points[ki, ti], occluders)
-    seen[ki[~blocked], ti[~blocked]] = True
-    return seen
 
 
 def wrap(angle: np.ndarray | float) -> np.ndarray | float:

@@ -25,9 +25,9 @@ import math
 
 import numpy as np
 
-from actors.policies._planning import Clearance, Dynamics, exposure, heading_of, wrap
+from actors.policies._planning import Clearance, Dynamics, heading_of, wrap
 from actors.world import World
-from common.geometry import EnemyState
+from common.geometry import EnemyState, predicted_seen
 
 
 def dynamic_window(
@@ -176,7 +176,7 @@ class DWAPolicy:
             return np.zeros(2)
         speeds, turns, positions, headings, gap = speeds[ok], turns[ok], positions[ok], headings[ok], gap[ok]
         h = self.heading_index
-        seen = exposure(positions, self.times, enemies, enemy_velocity, occluders)
+        seen = predicted_seen(positions, self.times, enemies, enemy_velocity, occluders)
         terms = np.stack(
             [
                 heading_cost(positions[:, h], headings[:, h], goal),

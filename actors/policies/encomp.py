@@ -12,8 +12,9 @@ import numpy as np
 import torch
 
 from actors.world import World
-from common.config import CandidateConfig
-from common.features import candidate_features, make_candidates
+from common.candidates import obstacle_candidates
+from common.config import CandidateConfig, EnvConfig, paper_env
+from common.features import candidate_features
 from common.lstm_model import HEADING_DIRECTIONS, EnCoMPQNetwork, load_encomp
 
 DECISION_STEPS = 4
@@ -23,7 +24,7 @@ DECISION_STEPS = 4
 def candidate_state(world: World, cfg: CandidateConfig) -> tuple[np.ndarray, np.ndarray]:
     """HAVEN's current candidate features (C, 16) float32 and validity mask (C,) uint8 in `world`."""
     pos = world.position
-    cands = make_candidates(
+    cands = obstacle_candidates(
         pos, world.goal, world.obstacles, world.map.centroids, world.visibility_polygons(), cfg, world.cfg.agent_radius
     )
     seen = len(world.seeing) > 0
@@ -49,7 +50,8 @@ class EnCoMPPolicy:
         if decision_steps < 1:
             raise ValueError(f"decision_steps must be >= 1, got {decision_steps}")
         self.decision_steps = decision_steps
-        self.candidates = candidates or CandidateConfig()
+        # The paper's candidates: the state EnCoMP learns from is that of HAVEN's paper-configuration log.
+        self.candidates = candidates or paper_env(EnvConfig()).candidates
         if self.candidates.max_candidates != self.model.cfg.n_candidates:
             raise ValueError(
                 f"the network reads {self.model.cfg.n_candidates} candidates, "

@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from actors.policies._planning import Clearance, Dynamics, exposure
+from common.geometry import predicted_seen
+from actors.policies._planning import Clearance, Dynamics
 from actors.world import World
 
 
@@ -86,7 +87,7 @@ class GreedyPolicy:
         way = pos + self.offsets
         gap = self.clearance(way, pos, self.reach).min(axis=1) - self.radius
         ends = way[:, -1]
-        seen = exposure(ends[:, None], np.zeros(1), world.enemies, world.enemy_velocity, world.obstacle_edges)[:, 0]
+        seen = predicted_seen(ends[:, None], np.zeros(1), world.enemies, world.enemy_velocity, world.obstacle_edges)[:, 0]
         cost = greedy_costs(ends, world.goal, gap, seen, self.safe_gap, self.w_clearance, self.w_exposure)
         if not np.isfinite(cost).any():  # every way touches something: take the most open one
             cost = -gap

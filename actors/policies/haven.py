@@ -1,5 +1,6 @@
-"""HAVEN: the trained DTQN picks subgoals (masked argmax with the hysteresis bonus), the potential-field
-controller tracks them (inside HavenNavEnv). Evaluation is greedy (epsilon = 0)."""
+"""HAVEN: the trained DTQN picks subgoals (masked argmax with the hysteresis bonus), the tracker of its
+pipeline follows them (inside HavenNavEnv). Evaluation is greedy (epsilon = 0). A checkpoint records the
+pipeline it was trained in (common/pipeline.py); `env_config` rebuilds it on the evaluator's world."""
 
 from __future__ import annotations
 
@@ -8,21 +9,39 @@ from typing import Any
 import numpy as np
 import torch
 
-from common.checkpoint import load_dtqn
+from common.checkpoint import load_checkpoint, load_dtqn
+from common.config import EnvConfig, method_env
 from common.model import DTQN, select_subgoal
+from common.pipeline import env_from_record
 
 HYSTERESIS = 0.15
 """beta_H, added to the previous subgoal's Q at act time (SPEC section 3)."""
 
 
 class HavenPolicy:
-    def __init__(self, checkpoint: str = "", model: DTQN | None = None, hysteresis: float = HYSTERESIS):
+    def __init__(
+        self, checkpoint: str = "", model: DTQN | None = None, hysteresis: float = HYSTERESIS, method: str = "haven"
+    ):
+        """`checkpoint`: a learner checkpoint.pt (or pass `model`, e.g. the newest weights while training, which
+        then runs in `method`'s configuration of the evaluator's env)."""
+        self.pipeline = None
+        self.method = method
         if model is None:
             if not checkpoint:
-                raise ValueError("the haven policy needs --checkpoint (a learner checkpoint.pt)")
+                raise ValueError(f"the {method} policy needs --checkpoint (a learner checkpoint.pt)")
             model = load_dtqn(checkpoint)
+            self.pipeline = load_checkpoint(checkpoint).get("pipeline")
+            self.from_checkpoint = True
+        else:
+            self.from_checkpoint = False
         self.model = model.eval()
         self.hysteresis = hysteresis
+
+    def env_config(self, base: EnvConfig) -> EnvConfig:
+        """The pipeline this network was trained in, on `base`'s world."""
+        if self.from_checkpoint:
+            return env_from_record(self.pipeline, base)
+        return method_env(self.method, base)
 
     @property
     def history(self) -> int:

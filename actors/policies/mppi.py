@@ -25,9 +25,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from actors.policies._planning import Clearance, Dynamics, exposure
+from actors.policies._planning import Clearance, Dynamics
 from actors.world import World
-from common.geometry import EnemyState
+from common.geometry import EnemyState, predicted_seen
 
 
 def clip_speed(v: np.ndarray, v_max: float) -> np.ndarray:
@@ -157,7 +157,7 @@ class MPPITracker:
         cos = (to_target * velocities).sum(axis=-1) / np.maximum(dist * speed, 1e-9)
         off_course = np.where(speed > 1e-6, np.arccos(np.clip(cos, -1.0, 1.0)), 0.0) / np.pi
         gap = self.clearance(positions, position, self.reach) - self.radius
-        seen = exposure(positions, self.times, enemies, enemy_velocity, occluders)
+        seen = predicted_seen(positions, self.times, enemies, enemy_velocity, occluders)
         start = np.broadcast_to(np.asarray(velocity, dtype=float), (len(samples), 1, 2))
         change = np.diff(np.concatenate([start, samples], axis=1), axis=1)
         return (

@@ -1,0 +1,100 @@
+"""The oracle (SPEC section 8): a reference that uses the simulator, not a deployable method.
+
+At each decision it clones the world (enemy random generator and contact state included, `World.clone`) and
+the tracker, tracks every valid candidate in its own clone for the lookahead, and chooses the cheapest:
+exposed seconds plus `w_time` times an estimate of the time still to the goal (the steps spent, then the
+straight-line distance left at the speed cap; zero once the goal is reached). Fair clones (the default) draw
+fresh enemy noise, the same draw for every candidate: the oracle knows the present and the dynamics, not the
+future. With `fair=False` each clone replays the world's own generator: it knows the future noise too.
+
+It bounds what any selector over the same candidates and tracker can reach; each subgoal method's regret is
+its exposure minus the oracle's on the same (map, episode) units (`python -m actors eval`). Options choose
+the pipeline it selects in (`generator`, `tracker`, `decision_steps`), so it bounds the paper's too.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from typing import Any
+
+import numpy as np
+
+from common.config import EnvConfig
+
+USES_SIMULATOR = "uses the simulator, not deployable"
+
+
+class OraclePolicy:
+    uses_simulator = True
+
+    def __init__(
+        self,
+        lookahead: int = 0,
+        w_time: float = 0.1,
+        fair: bool = True,
+        seed: int = 0,
+        generator: str = "",
+        tracker: str = "",
+        decision_steps: int = 0,
+    ):
+        """
+        Args:
+            lookahead: low-level steps each candidate is tried for; 0 = the decision period H.
+            w_time: weight of the time-to-goal estimate (s) against exposed seconds.
+            fair: fresh enemy noise in the clones (SPEC section 8's fair oracle); False replays the future.
+            seed: base of the fresh-noise draws (combined with the episode's seeds).
+            generator, tracker, decision_steps: override the env config's candidate generator, tracker and H
+                ('' / 0 keep them).
+        """
+        if lookahead < 0 or w_time < 0 or decision_steps < 0:
+            raise ValueError("need lookahead >= 0, w_time >= 0 and decision_steps >= 0")
+        self.lookahead = lookahead
+        self.w_time = w_time
+        self.fair = fair
+        self.seed = seed
+        self.overrides = {"generator": generator, "tracker": tracker, "decision_steps": decision_steps}
+        self.env = None
+
+    def env_config(self, base: EnvConfig) -> EnvConfig:
+        """`base` with this oracle's overrides."""
+        o = self.overrides
+        candidates = base.candidates
+        if o["generator"]:
+            candidates = dataclasses.replace(candidates, generator=o["generator"])
+        if o["decision_steps"]:
+            candidates = dataclasses.replace(candidates, decision_steps=o["decision_steps"])
+        return dataclasses.replace(base, candidates=candidates, tracker=o["tracker"] or base.tracker)
+
+    def attach(self, env) -> None:
+        """The env whose world it clones (`actors.rollout.run_episode` attaches it after reset)."""
+        self.env = env
+        world = env.world
+        self.rng = np.random.default_rng([self.seed, world.map_seed, world.episode_seed, 0x4F52])
+
+    def reset(self) -> None:
+        pass
+
+    def costs(self, obs: dict[str, np.ndarray]) -> dict[int, float]:
+        """The lookahead cost of every valid candidate."""
+        if self.env is None:
+            raise RuntimeError("the oracle needs attach(env) before it can select")
+        env, world = self.env, self.env.world
+        cfg = world.cfg
+        noise = int(self.rng.integers(2**63))
+        steps = self.lookahead or env.config.candidates.decision_steps
+        out = {}
+        for action in np.flatnonzero(obs["obs_mask"]).tolist():
+            clone = world.clone(np.random.default_rng(noise) if self.fair else None)
+            # A shallow copy keeps a stateful tracker's (MPPI's warm start) present state out of the real one;
+            # the hiding tracker is stateless and the potential field's stall state is copied whole.
+            tracker = copy.copy(env.tracker) if env.tracker is not None else None
+            hold = env.hold(clone, copy.deepcopy(env.controller), action, steps, tracker)
+            left = 0.0 if clone.success else math.hypot(*(clone.goal - clone.position)) / cfg.v_max
+            out[action] = hold.exposed_steps * cfg.dt + self.w_time * (hold.steps * cfg.dt + left)
+        return out
+
+    def select(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> int:
+        costs = self.costs(obs)
+        return min(costs, key=costs.get)
