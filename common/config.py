@@ -258,14 +258,17 @@ class EnvConfig:
 
 @dataclasses.dataclass
 class ActorConfig:
-    """`python -m actors`: a learned policy without --checkpoint trains (N actors connect to the learner);
-    anything else runs --episodes locally on evaluation maps and prints the metrics."""
+    """`python -m actors`: run --episodes of a method locally on evaluation maps and print the metrics, or with
+    --train run N training actors that connect to the learner."""
 
     policy: str = "haven"
     """Method: haven, haven-k1, lstm, lstm-mpc, encomp, pf-fov, vfh, dwa, greedy, mppi (see actors/policies).
     Training actors build the env this method trains in (actors.heading_env.make_env)."""
     checkpoint: str = ""
-    """Trained weights (a learner checkpoint or weights file) for a learned policy; empty = train."""
+    """Local run: trained weights (a learner checkpoint or weights file), needed by a learned policy."""
+    train: bool = False
+    """Run training actors (or with --evaluator the training evaluator) for the learner at --endpoint, until
+    stopped, instead of a local run."""
     episodes: int = 10
     """Local run: episodes to run (one per map seed from --map-seed-start)."""
     map_seed_start: int = 0
@@ -327,7 +330,8 @@ class LearnerConfig:
     serial: bool = False
     """Debug mode: one actor and the learner in this process, same components, no Zenoh."""
     max_minutes: float = 0.0
-    """Stop cleanly (checkpoint written, log finalized) after this many minutes; 0 = no limit."""
+    """Stop cleanly (checkpoint written, log finalized) once the whole run has lasted this many minutes, counted
+    across --resume: a resumed run gets only what its earlier parts left; 0 = no limit."""
     max_updates: int = 0
     """Stop cleanly after this many updates; 0 = no limit."""
     max_episodes: int = 0
@@ -443,8 +447,13 @@ def _expand_alias(arg: str) -> str:
     return ALIASES.get(name, name) + eq + value if arg.startswith("--") else arg
 
 
+CONFIG_HELP = "--config FILE (or --config=FILE): read the options from a TOML file first; those given here override it."
+"""What --help says about --config, which is read before tyro sees the command line."""
+
+
 def parse_cli(cls: type[T], argv: list[str] | None, description: str) -> T:
-    """Parse ``argv`` into ``cls``: defaults, then ``--config FILE`` (TOML), then command-line overrides.
+    """Parse ``argv`` into ``cls``: defaults, then ``--config FILE`` (TOML), then command-line overrides, then
+    :func:`validate`.
 
     ``--namespace`` and ``--endpoint`` are accepted as short forms of ``--zenoh.namespace`` and
     ``--zenoh.endpoint``. A repeated option is refused: list-valued ones take all their values after one flag.
@@ -452,18 +461,21 @@ def parse_cli(cls: type[T], argv: list[str] | None, description: str) -> T:
     import tyro
 
     argv = [_expand_alias(a) for a in argv or []]
-    default = cls()
-    if "--config" in argv:
-        i = argv.index("--config")
-        if i + 1 >= len(argv):
-            raise ConfigError("--config needs a file")
-        default = load_toml(cls, argv[i + 1])
-        del argv[i : i + 2]
     flags = [a.split("=", 1)[0] for a in argv if a.startswith("--")]
     repeated = next((f for f in flags if flags.count(f) > 1), None)
     if repeated:
         raise ConfigError(f"{repeated} is given more than once (the last would silently win); give all its values after one {repeated}")
-    return tyro.cli(cls, args=argv, default=default, description=description)
+    default = cls()
+    if "--config" in flags:
+        i = next(i for i, a in enumerate(argv) if a.split("=", 1)[0] == "--config")
+        given = argv[i].partition("=")[2] if "=" in argv[i] else (argv[i + 1] if i + 1 < len(argv) else "")
+        if not given or given.startswith("--"):
+            raise ConfigError("--config needs a file")
+        default = load_toml(cls, given)
+        del argv[i : i + (1 if "=" in argv[i] else 2)]
+    cfg = tyro.cli(cls, args=argv, default=default, description=f"{description.rstrip()}\n\n{CONFIG_HELP}")
+    validate(cfg)
+    return cfg
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:
@@ -477,3 +489,165 @@ def to_dict(cfg: Any) -> dict[str, Any]:
         return v
 
     return plain(dataclasses.asdict(cfg))
+
+
+# -- validation: impossible values are refused when the config is read, before anything runs -------------
+
+ONLINE_METHODS = ("haven", "haven-k1", "lstm", "lstm-mpc")
+"""Methods the learner trains from actors' transitions (encomp trains offline with learner.cql)."""
+LEARNED_METHODS = (*ONLINE_METHODS, "encomp")
+"""Methods that need --checkpoint for a local run."""
+LSTM_METHODS = ("lstm", "lstm-mpc")
+"""The methods whose network is the LSTM Q-network (ModelConfig.arch 'lstm'); the other learned ones use the DTQN."""
+
+
+def _at_least(lo: float) -> Any:
+    return lambda v: None if v >= lo else f"must be >= {lo}"
+
+
+def _positive(v: float) -> str | None:
+    return None if v > 0 else "must be > 0"
+
+
+def _rule(test: Any, text: str) -> Any:
+    return lambda v: None if test(v) else text
+
+
+_fraction = _rule(lambda v: 0 <= v <= 1, "must be in [0, 1]")
+_below_one = _rule(lambda v: 0 <= v < 1, "must be in [0, 1)")
+_up_to_one = _rule(lambda v: 0 < v <= 1, "must be in (0, 1]")
+
+
+def _one_of(*choices: str) -> Any:
+    return lambda v: None if v in choices else f"must be one of {', '.join(map(repr, choices))}"
+
+
+def _span(lo: float, strict: bool = False) -> Any:
+    """A (low, high) pair with lo <= low <= high (low < high for a half-open range of seeds)."""
+
+    def check(v: tuple) -> str | None:
+        ok = lo <= v[0] and (v[0] < v[1] if strict else v[0] <= v[1])
+        return None if ok else f"needs {lo} <= LOW {'<' if strict else '<='} HIGH"
+
+    return check
+
+
+def _box(v: tuple) -> str | None:
+    return None if v[0] < v[2] and v[1] < v[3] else "needs XMIN < XMAX and YMIN < YMAX"
+
+
+def _methods() -> tuple[str, ...]:
+    from actors.policies import METHODS  # the registry itself, so a new method needs no change here
+
+    return METHODS
+
+
+_FIELD_RULES: dict[type, dict[str, Any]] = {
+    WorldConfig: {
+        "bounds": _box, "dt": _positive, "max_steps": _at_least(1), "goal_radius": _positive,
+        "agent_radius": _positive, "v_max": _positive, "smoothing": _below_one,
+        "n_obstacles": _span(0), "obstacle_radius": _span(0), "obstacle_vertices": _span(3), "n_enemies": _span(0),
+        "fov_range": _positive, "ring_range": _at_least(0), "n_rays": _at_least(1),
+    },
+    CandidateConfig: {
+        "max_candidates": _at_least(1), "history": _at_least(1), "history_mode": _one_of("chosen", "tile"),
+        "decision_steps": _at_least(1),
+    },
+    RewardConfig: {"gamma": _up_to_one},
+    ControllerConfig: {"horizon_samples": _at_least(1), "stuck_window": _at_least(1), "escape_steps": _at_least(0)},
+    ZenohConfig: {"namespace": _rule(lambda v: v.strip("/"), "must not be empty"), "mode": _one_of("peer", "client")},
+    ModelConfig: {
+        "arch": _one_of("dtqn", "lstm"), "n_features": _at_least(1), "history": _at_least(1), "d_model": _at_least(1),
+        "n_layers": _at_least(1), "n_heads": _at_least(1), "dim_feedforward": _at_least(1),
+        "dropout": _below_one,
+    },
+    DQNConfig: {
+        "lr": _positive, "batch_size": _at_least(1), "loss": _one_of("mse", "huber"), "huber_delta": _positive,
+        "target_update": _one_of("hard", "polyak"), "target_period": _at_least(1),
+        "polyak_tau": _up_to_one,
+    },
+    ReplayConfig: {
+        "capacity": _at_least(1), "alpha": _at_least(0), "beta_start": _fraction, "beta_end": _fraction,
+        "beta_updates": _at_least(0), "priority_eps": _positive, "min_size": _at_least(1),
+        "samples_per_insert": _positive, "spi_tolerance": _at_least(0),
+    },
+    ActorConfig: {
+        "policy": lambda v: _one_of(*_methods())(v),
+        "episodes": _at_least(1), "map_seed_start": _at_least(0), "episode_seed": _at_least(0), "num": _at_least(1),
+        "train_map_seeds": _span(0, strict=True), "train_obstacles": _span(0), "train_enemies": _span(0),
+        "epsilon_start": _fraction, "epsilon_end": _fraction, "epsilon_decay": _at_least(0),
+        "epsilon_offset": _at_least(0), "publish_batch": _at_least(1), "max_buffered": _at_least(1),
+        "eval_maps": _span(0, strict=True), "eval_minutes": _positive,
+    },
+    LearnerConfig: {
+        "spawn_actors": _at_least(0), "max_minutes": _at_least(0), "max_updates": _at_least(0),
+        "max_episodes": _at_least(0), "torch_threads": _at_least(1), "publish_every": _at_least(1),
+        "checkpoint_minutes": _positive, "progress_seconds": _positive, "log_max_mb": _positive,
+    },
+}  # fmt: skip
+"""Per field: a check returning what is wrong with a value, or None."""
+
+
+def _flag(path: str) -> str:
+    return "--" + path.replace("_", "-")
+
+
+def _actor_run(cfg: ActorConfig) -> str | None:
+    """`python -m actors` itself (not the actors' part of a learner config): a local run or --train."""
+    if cfg.train:
+        if cfg.policy not in ONLINE_METHODS:
+            how = "python -m learner.cql trains it offline" if cfg.policy == "encomp" else "it does not learn"
+            return f"--train: {cfg.policy} has no training actors ({how}); they train {', '.join(ONLINE_METHODS)}"
+        for flag, value in (("--checkpoint", cfg.checkpoint), ("--render", cfg.render)):
+            if value:
+                return f"{flag} is for a local run: training actors act with the learner's weights and render nothing"
+    elif cfg.evaluator:
+        return "--evaluator is the learner's training evaluator: add --train"
+    elif cfg.policy in LEARNED_METHODS and not cfg.checkpoint:
+        trained_by = "python -m learner.cql" if cfg.policy == "encomp" else "python -m learner"
+        return (f"{cfg.policy} needs --checkpoint for a local run (trained by {trained_by})"
+                + ("" if cfg.policy == "encomp" else "; to run training actors instead, add --train"))  # fmt: skip
+    return None
+
+
+def _learner_run(cfg: LearnerConfig) -> str | None:
+    policy, arch = cfg.actor.policy, cfg.model.arch
+    if policy not in ONLINE_METHODS:
+        return f"--actor.policy {policy}: the learner trains {', '.join(ONLINE_METHODS)} (encomp: learner.cql)"
+    if cfg.model.history != cfg.actor.env.candidates.history:
+        return (f"--model.history ({cfg.model.history}) must equal --actor.env.candidates.history "
+                f"({cfg.actor.env.candidates.history})")  # fmt: skip
+    if (policy in LSTM_METHODS) != (arch == "lstm"):
+        needed = "an lstm" if policy in LSTM_METHODS else "a dtqn"
+        return f"--actor.policy {policy} trains {needed} network: it needs --model.arch {needed[-4:]} (got {arch!r})"
+    if arch == "dtqn" and cfg.model.d_model % cfg.model.n_heads:
+        return f"--model.d-model ({cfg.model.d_model}) must be a multiple of --model.n-heads ({cfg.model.n_heads})"
+    if cfg.serial and cfg.spawn_actors:
+        return "--serial runs its one actor in this process: do not combine it with --spawn-actors"
+    return None
+
+
+_RUN_RULES: dict[type, Any] = {ActorConfig: _actor_run, LearnerConfig: _learner_run}
+"""Rules of a role's whole config, applied to the top-level config only."""
+
+
+def validate(cfg: Any) -> None:
+    """Refuse an impossible config: ConfigError naming the option (as its flag) and the value.
+
+    Applies every field rule to ``cfg`` and the configs nested in it, then the rule of its role (e.g. a
+    learned method's local run needs --checkpoint). Configs of other modules are walked into as well.
+    """
+
+    def walk(node: Any, prefix: str) -> None:
+        rules = _FIELD_RULES.get(type(node), {})
+        for field in dataclasses.fields(node):
+            value = getattr(node, field.name)
+            if dataclasses.is_dataclass(value):
+                walk(value, f"{prefix}{field.name}.")
+            elif field.name in rules and (problem := rules[field.name](value)):
+                raise ConfigError(f"{_flag(prefix + field.name)} {problem}, got {value!r}")
+
+    walk(cfg, "")
+    problem = _RUN_RULES[type(cfg)](cfg) if type(cfg) in _RUN_RULES else None
+    if problem:
+        raise ConfigError(problem)

@@ -47,8 +47,6 @@ from common.model import (
 
 ARCHS = ("dtqn", "lstm")
 """Values of ``ModelConfig.arch``."""
-LSTM_METHODS = ("lstm", "lstm-mpc")
-"""The methods (registry names) whose network is the LSTM Q-network; every other learned method uses the DTQN."""
 
 _SHARED_MIN_SEQUENCES = 32
 """Below this many candidate sequences (one observation at act time) the shared-prefix path's extra small LSTM

@@ -18,8 +18,8 @@ import numpy as np
 import torch
 
 from common.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from common.config import LearnerConfig, to_dict
-from common.lstm_model import LSTM_METHODS, build_model
+from common.config import LearnerConfig, to_dict, validate
+from common.lstm_model import build_model
 from common.model import model_to_dict
 from common.wire import REASONS, WireError, decode_episode, decode_transitions, encode_stats, encode_weights, item_shapes
 from learner.dqn import DoubleDQN
@@ -38,15 +38,7 @@ class Learner:
         self.run_dir = Path(run_dir)
         self.recorder = recorder
         self.metrics = metrics
-        if cfg.model.history != cfg.actor.env.candidates.history:
-            raise ValueError(
-                f"model.history ({cfg.model.history}) must equal actor.env.candidates.history ({cfg.actor.env.candidates.history})"
-            )
-        if (cfg.actor.policy in LSTM_METHODS) != (cfg.model.arch == "lstm"):
-            raise ValueError(
-                f"actor.policy {cfg.actor.policy!r} trains {'an lstm' if cfg.actor.policy in LSTM_METHODS else 'a dtqn'} "
-                f"network, but model.arch is {cfg.model.arch!r}"
-            )
+        validate(cfg)  # what parse_cli checks, for configs built in code
         torch.manual_seed(cfg.seed)
         self.dqn = DoubleDQN(build_model(cfg.model), cfg.dqn)
         self.k = cfg.model.history
