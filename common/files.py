@@ -31,3 +31,32 @@ def atomic_write(path: str | Path, mode: str = "wb") -> Iterator[IO]:
 def atomic_write_text(path: str | Path, text: str) -> None:
     with atomic_write(path, "w") as f:
         f.write(text)
+
+
+def check_writable_dir(directory: str | Path, what: str) -> Path:
+    """Create ``directory`` if needed and prove a file can be written there, before any work whose output would
+    otherwise be lost at the end. Raises ConfigError naming ``what`` (the option, e.g. '--run-dir')."""
+    return _check_writable(Path(directory), Path(directory), what)
+
+
+def check_writable_file(path: str | Path, what: str) -> Path:
+    """:func:`check_writable_dir` for the directory of the file ``path``, which must not be a directory."""
+    _check_writable(Path(path).parent, Path(path), what)
+    return Path(path)
+
+
+def _check_writable(directory: Path, shown: Path, what: str) -> Path:
+    from common.config import ConfigError
+
+    if shown != directory and shown.is_dir():
+        raise ConfigError(f"{what} {shown} is a directory; give a file name")
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        # A real write, not os.access, which says yes to root on any permission bits.
+        with tempfile.TemporaryFile(dir=directory):
+            pass
+    except FileExistsError:  # mkdir on a file
+        raise ConfigError(f"{what} {shown}: cannot write there ({directory} is not a directory)") from None
+    except OSError as exc:
+        raise ConfigError(f"{what} {shown}: cannot write there ({exc.strerror or exc})") from None
+    return directory

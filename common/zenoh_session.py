@@ -39,6 +39,7 @@ Notes on the zenoh 1.x Python API (eclipse-zenoh 1.10), checked on this machine:
 from __future__ import annotations
 
 import json
+import re
 import socket
 import time
 from collections.abc import Sequence
@@ -91,7 +92,7 @@ def zenoh_config(
             config.insert_json5("connect/endpoints", json.dumps(list(connect)))
     except zenoh.ZError as exc:
         source = f"config file {zcfg.config_file!r}" if zcfg.config_file else f"endpoint {zcfg.endpoint!r}"
-        raise ZenohSessionError(f"invalid Zenoh configuration for role {role!r} ({source}): {exc}") from None
+        raise ZenohSessionError(f"invalid Zenoh configuration for role {role!r} ({source}): {_one_line(exc)}") from None
     return config
 
 
@@ -114,7 +115,12 @@ def open_session(
         where = (
             f"listen={config.get_json('listen/endpoints')} connect={config.get_json('connect/endpoints')}"
         )
-        raise ZenohSessionError(f"cannot open the Zenoh session for role {role!r} ({where}): {exc}") from None
+        raise ZenohSessionError(f"cannot open the Zenoh session for role {role!r} ({where}): {_one_line(exc)}") from None
+
+
+def _one_line(exc: Exception) -> str:
+    """Zenoh's message on one line (a JSON5 parse error spans several) without its Rust source location."""
+    return re.sub(r"\s+at \S+\.rs:\d+", "", " ".join(str(exc).split()))
 
 
 def wait_for_peer(session: zenoh.Session, timeout: float = 5.0) -> bool:

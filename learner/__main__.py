@@ -7,6 +7,7 @@ at any time: the checkpoint is written and the MCAP log finalized; `--resume` co
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import os
@@ -22,8 +23,9 @@ import torch
 
 from common.checkpoint import CheckpointError
 from common.config import ConfigError, LearnerConfig, parse_cli, to_dict
+from common.files import check_writable_dir
 from common.runinfo import write_run_record
-from common.zenoh_session import ZenohSessionError, open_session
+from common.zenoh_session import ZenohSessionError, open_session, zenoh_config
 from learner.learner import Learner
 from learner.metrics import MetricsSink, plot_learning_curve
 
@@ -31,6 +33,8 @@ log = logging.getLogger("learner")
 MAX_RESTARTS = 20
 """Spawned processes that die are restarted (new incarnations) up to this many times in a run, in all; then
 a dead evaluator is left dead and dead actors stop the run."""
+CONFIG_ERROR_EXIT = 2
+"""Exit code of `python -m actors` (and of this command) on a configuration error: never worth a restart."""
 
 
 class SpawnError(RuntimeError):
@@ -46,8 +50,8 @@ class SpawnedProcesses:
         the maps and episodes of the first actors."""
         self.commands: list[list[str]] = []
         actor = dataclasses.replace(
-            cfg.actor, zenoh=cfg.zenoh, num=cfg.spawn_actors, seed=cfg.seed + 1 + accepted, parent_pid=os.getpid(),
-            epsilon_offset=cfg.actor.epsilon_offset + accepted // cfg.spawn_actors,
+            cfg.actor, train=True, zenoh=cfg.zenoh, num=cfg.spawn_actors, seed=cfg.seed + 1 + accepted,
+            parent_pid=os.getpid(), epsilon_offset=cfg.actor.epsilon_offset + accepted // cfg.spawn_actors,
         )  # fmt: skip
         path = run_dir / "actors.toml"
         path.write_text(tomli_w.dumps(to_dict(actor)))
@@ -64,6 +68,9 @@ class SpawnedProcesses:
         for i, proc in enumerate(self.procs):
             if proc.poll() is None or i in self.given_up:
                 continue
+            if proc.returncode == CONFIG_ERROR_EXIT:  # it would refuse the same config again at every restart
+                raise SpawnError(f"the spawned process refused its configuration {self.commands[i][-1]} "
+                                 f"(exit {CONFIG_ERROR_EXIT}); its error is above")  # fmt: skip
             if self.restarts < MAX_RESTARTS:
                 self.restarts += 1
                 log.warning("spawned process %s exited with %s; restarting (%d)", self.commands[i][-1], proc.returncode, self.restarts)
@@ -107,42 +114,48 @@ def progress_line(s: dict[str, float], learner: Learner, cfg: LearnerConfig) -> 
 
 
 def prepare_run_dir(cfg: LearnerConfig) -> Path:
+    """Check the run dir for this run (a fresh one or --resume) and that it is writable; writes nothing in it."""
     run_dir = Path(cfg.run_dir)
     if (run_dir / "checkpoint.pt").exists() and not cfg.resume:
         raise ConfigError(f"{run_dir} already holds a checkpoint: pass --resume to continue it, or choose another --run-dir")
     if cfg.resume and not (run_dir / "checkpoint.pt").exists():
         raise ConfigError(f"--resume: no checkpoint in {run_dir}")
-    run_dir.mkdir(parents=True, exist_ok=True)
-    write_run_record(run_dir, to_dict(cfg), "learner")
-    return run_dir
+    return check_writable_dir(run_dir, "--run-dir")
 
 
 def run(cfg: LearnerConfig, stop: threading.Event) -> Learner:
-    """Train until stopped or a limit is reached; always checkpoints and finalizes the log at the end."""
+    """Train until stopped or a limit is reached; always checkpoints and finalizes the log at the end.
+
+    The session is opened and a resumed checkpoint read before anything is written, so a run that cannot
+    start leaves the run dir (record, log, metrics) as it was; whatever fails later, the session is closed.
+    """
+    if not cfg.serial:
+        zenoh_config(cfg.zenoh, "learner")  # a bad Zenoh config file is a config error, found before any file
+    created = not Path(cfg.run_dir).exists()
     run_dir = prepare_run_dir(cfg)
     torch.set_num_threads(cfg.torch_threads)
-    recorder = None
-    if cfg.log_transitions:
-        from learner.log import McapRecorder
-
-        recorder = McapRecorder(run_dir / "log", max_bytes=int(cfg.log_max_mb * 2**20))
-    metrics = MetricsSink(run_dir)
-    session = spawned = actor = None
-    if cfg.serial:
-        from common.link import LocalLink
-
-        link = LocalLink()
-    else:
-        from common.link import ZenohLearnerLink
-        from common.wire import Keys
-
-        session = open_session(cfg.zenoh, "learner")
-        link = ZenohLearnerLink(session, Keys(cfg.zenoh.namespace))
-    learner = Learner(cfg, link, run_dir, recorder, metrics)
+    session = link = recorder = metrics = spawned = actor = None
     started = False  # a failed --resume must not overwrite the checkpoint it could not read
     try:
+        if cfg.serial:
+            from common.link import LocalLink
+
+            link = LocalLink()
+        else:
+            from common.link import ZenohLearnerLink
+            from common.wire import Keys
+
+            session = open_session(cfg.zenoh, "learner")
+            link = ZenohLearnerLink(session, Keys(cfg.zenoh.namespace))
+        learner = Learner(cfg, link, run_dir)
         if cfg.resume:
             learner.restore()
+        write_run_record(run_dir, to_dict(cfg), "learner")
+        if cfg.log_transitions:
+            from learner.log import McapRecorder
+
+            recorder = learner.recorder = McapRecorder(run_dir / "log", max_bytes=int(cfg.log_max_mb * 2**20))
+        metrics = learner.metrics = MetricsSink(run_dir)
         learner.publish_weights()
         started = True
         if cfg.serial:
@@ -188,14 +201,20 @@ def run(cfg: LearnerConfig, stop: threading.Event) -> Learner:
             print(progress_line(learner.report(), learner, cfg), flush=True)
         if recorder is not None:
             recorder.close()
-        metrics.close()
-        link.close()
+        if metrics is not None:
+            metrics.close()
+        if link is not None:
+            link.close()
         if session is not None:
             session.close()
-        try:
-            print(f"learning curve: {plot_learning_curve(run_dir)}")
-        except (OSError, ValueError) as exc:
-            log.warning("no learning curve: %s", exc)
+        if metrics is not None:
+            try:
+                print(f"learning curve: {plot_learning_curve(run_dir)}")
+            except (OSError, ValueError) as exc:
+                log.warning("no learning curve: %s", exc)
+        elif created:
+            with contextlib.suppress(OSError):
+                run_dir.rmdir()  # a run that never started leaves no empty run dir either
     return learner
 
 
@@ -207,13 +226,19 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    handlers = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         run(cfg, stop)
     except (ConfigError, CheckpointError, ZenohSessionError, SpawnError) as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return CONFIG_ERROR_EXIT
+    except OSError as exc:  # e.g. the disk filled up: the session is closed, the last checkpoint kept
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        # Past the run a signal must end the process again, whatever still runs at exit.
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
     return 0
 
 

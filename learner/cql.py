@@ -41,6 +41,7 @@ import torch.nn.functional as F
 
 from common.checkpoint import save_checkpoint
 from common.config import ConfigError, parse_cli, to_dict
+from common.files import check_writable_file
 from common.lstm_model import EnCoMPNetConfig, EnCoMPQNetwork, encomp_to_dict, heading_bin
 from common.runinfo import write_run_record
 from learner.log import LogError, ReadReport, iter_transitions
@@ -286,6 +287,7 @@ class CQL:
 def train(cfg: CQLConfig, dataset: HeadingDataset | None = None) -> tuple[CQL, list[dict[str, float]]]:
     """Load the log (unless `dataset` is given), run cfg.updates steps, write the checkpoint; returns the
     trainer and the per-step stats."""
+    check_writable_file(cfg.out, "--out")  # before the log is read and the steps taken, not at the save
     torch.set_num_threads(cfg.torch_threads)
     if dataset is None:
         report = ReadReport()
