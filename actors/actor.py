@@ -14,6 +14,7 @@ import multiprocessing
 import os
 import signal
 import socket
+import sys
 import threading
 import time
 import uuid
@@ -26,7 +27,7 @@ from actors.adder import SMDPAdder
 from actors.heading_env import make_env
 from actors.policies import is_subgoal_policy, make_policy
 from actors.variable_client import VariableClient
-from common.config import ActorConfig, EnvConfig
+from common.config import ActorConfig, ConfigError, EnvConfig
 from actors.policies.haven import HavenPolicy
 from actors.rollout import run_episode
 from common.wire import TransitionBatch, encode_episode, encode_transitions
@@ -221,8 +222,8 @@ class Evaluator:
         return sent
 
 
-def _actor_process(cfg: ActorConfig, index: int) -> None:
-    """One actor process: its own Zenoh session, acting until SIGINT/SIGTERM."""
+def _actor_process(cfg: ActorConfig, index: int, session=None) -> None:
+    """One actor process: its own Zenoh session (opened here unless given), acting until SIGINT/SIGTERM."""
     from common.link import ZenohActorLink
     from common.wire import Keys
     from common.zenoh_session import open_session
@@ -242,7 +243,7 @@ def _actor_process(cfg: ActorConfig, index: int) -> None:
             return parent.is_alive()
         return not (cfg.parent_pid and os.getppid() != cfg.parent_pid)
 
-    session = open_session(cfg.zenoh, "actor")
+    session = session or open_session(cfg.zenoh, "actor")
     actor_id = default_actor_id(index, cfg.actor_id) + ("-eval" if cfg.evaluator else "")
     link = ZenohActorLink(session, Keys(cfg.zenoh.namespace), actor_id)
     try:
@@ -276,17 +277,40 @@ def _actor_process(cfg: ActorConfig, index: int) -> None:
         session.close()
 
 
+def _child_process(cfg: ActorConfig, index: int) -> None:
+    """Actor ``index`` >= 1 of `--num N`: a session that cannot open is one line on stderr and exit 1."""
+    from common.zenoh_session import ZenohSessionError
+
+    try:
+        _actor_process(cfg, index)
+    except ZenohSessionError as exc:
+        print(f"error: actor {index}: {exc}", file=sys.stderr)
+        sys.exit(1)
+
+
 def run_actors(cfg: ActorConfig) -> int:
-    """`python -m actors` training mode: cfg.num actor processes (this process is actor 0)."""
+    """`python -m actors --train`: cfg.num actor processes (this process is actor 0). Raises ConfigError for a
+    Zenoh config that does not build; a session that does not open (e.g. no router) is one line and exit 1."""
     import multiprocessing as mp
 
+    from common.zenoh_session import ZenohSessionError, open_session, zenoh_config
+
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    try:
+        zenoh_config(cfg.zenoh, "actor")
+    except ZenohSessionError as exc:
+        raise ConfigError(str(exc)) from None
+    try:
+        session = open_session(cfg.zenoh, "actor")  # before any child starts, so a failure is one line
+    except ZenohSessionError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     ctx = mp.get_context("spawn")
-    children = [ctx.Process(target=_actor_process, args=(cfg, i), daemon=True) for i in range(1, cfg.num)]
+    children = [ctx.Process(target=_child_process, args=(cfg, i), daemon=True) for i in range(1, cfg.num)]
     for child in children:
         child.start()
     try:
-        _actor_process(cfg, 0)
+        _actor_process(cfg, 0, session)
     finally:
         for child in children:
             if child.is_alive():
