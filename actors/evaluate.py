@@ -644,6 +644,14 @@ class EvalReport:
     notes: list[str]
 
 
+def _differences(recorded: Any, now: Any, path: str = "") -> list[str]:
+    """The fields where two method descriptions differ, as 'path: recorded -> now' (dicts walked into)."""
+    if isinstance(recorded, dict) and isinstance(now, dict):
+        return [d for key in sorted(set(recorded) | set(now), key=str)
+                for d in _differences(recorded.get(key), now.get(key), f"{path}.{key}" if path else str(key))]  # fmt: skip
+    return [] if recorded == now else [f"{path or 'description'}: recorded {recorded!r}, now {now!r}"]
+
+
 def _check_fingerprints(out: Path, specs: list[MethodSpec]) -> dict[str, Any]:
     """Refuse to mix a method's results across configurations; returns the updated OUT/methods.json record."""
     path = out / "methods.json"
@@ -653,10 +661,10 @@ def _check_fingerprints(out: Path, specs: list[MethodSpec]) -> dict[str, Any]:
         old = recorded.get(spec.name)
         if old is not None and old.get("fingerprint") != spec.fingerprint:
             if (out / f"episodes-{spec.name}.csv").exists():
+                changed = _differences(old.get("description"), json.loads(json.dumps(spec.description, default=repr)))
                 raise ConfigError(
-                    f"{out}/episodes-{spec.name}.csv was produced with another configuration of {spec.name} (env, "
-                    f"options or checkpoint differ; recorded: {json.dumps(old.get('description'))}); use another --out "
-                    "or delete that file"
+                    f"{out}/episodes-{spec.name}.csv was produced with another configuration of {spec.name} "
+                    f"({'; '.join(changed) or 'the recorded fingerprint differs'}); use another --out or delete that file"
                 )
             for stale in (out / "gallery").glob(f"{spec.name}-map*.png"):
                 stale.unlink()
