@@ -104,7 +104,7 @@ class Soak:
 
     def actor_command(self, i: int) -> list[str]:
         z = self.zcfg
-        return [sys.executable, "-m", "actors", "--endpoint", z.endpoint, "--namespace", z.namespace,
+        return [sys.executable, "-m", "actors", "--train", "--endpoint", z.endpoint, "--namespace", z.namespace,
                 "--actor-id", f"soak{i}", "--seed", str(i)]
 
     def spawn(self, name: str, command: list[str]) -> None:

@@ -20,7 +20,7 @@ the repository root"); copy each host its files and keep that layout. Re-running
 certificate and password (the CA is kept): redistribute the files afterwards.
 
 Actor users and ids: an actor user ``hostb`` may publish transitions and episodes and hold liveliness tokens
-only for actor ids ``hostb-<anything>``, which is what ``python -m actors --actor-id hostb`` produces
+only for actor ids ``hostb-<anything>``, which is what ``python -m actors --train --actor-id hostb`` produces
 (``hostb-0``, ``hostb-1``, ..., ``hostb-0-eval``). User names are letters, digits and '_' (no '-'), so no
 user's id prefix can cover another's.
 """
@@ -259,7 +259,7 @@ def make_deployment(
             connect=[endpoint], ca=f"{install}/ca.pem", cert=f"{install}/{user}.pem", key=f"{install}/{user}-key.pem",
             user=user, password=password,
         )  # fmt: skip
-        role = "learner" if user == LEARNER_USER else f"actor user {user} (run: python -m actors --actor-id {user})"
+        role = "learner" if user == LEARNER_USER else f"actor user {user} (run: python -m actors --train --actor-id {user})"
         path = out / f"{user}.json5"
         write_file_atomic(path, render(config, f"HAVEN Zenoh client: {role}, namespace {namespace}").encode(), 0o600)
         client_paths[user] = path

@@ -439,7 +439,7 @@ def test_learner_and_actors_processes_train_through_the_router(
     run_dir = tmp_path / "run"
     fast = ["--env.world.max-steps", "200"]
     actors = subprocess.Popen(
-        [sys.executable, "-m", "actors", "--namespace", NS, "--actor-id", "hostb", "--publish-batch", "16", *fast,
+        [sys.executable, "-m", "actors", "--train", "--namespace", NS, "--actor-id", "hostb", "--publish-batch", "16", *fast,
          "--zenoh.config-file", str(deployment.actor_configs["hostb"])],
         cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip

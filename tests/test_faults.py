@@ -78,7 +78,7 @@ def zenoh_flags(zcfg: ZenohConfig) -> list[str]:
 
 
 def actor_command(zcfg: ZenohConfig, actor_id: str, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "actors", *zenoh_flags(zcfg), "--actor-id", actor_id, *ACTOR_FLAGS, *extra]
+    return [sys.executable, "-m", "actors", "--train", *zenoh_flags(zcfg), "--actor-id", actor_id, *ACTOR_FLAGS, *extra]
 
 
 def learner_command(run_dir: Path, zcfg: ZenohConfig, *extra: str) -> list[str]:
