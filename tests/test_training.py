@@ -135,11 +135,11 @@ def test_a_busy_listen_port_is_a_clear_error_not_a_traceback(tmp_path, capsys):
 
 def test_spawned_actors_that_keep_dying_stop_the_run_with_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setattr(learner_main_module, "MAX_RESTARTS", 2)
-    cfg = small_config(tmp_path, spawn_actors=1)
-    cfg = dataclasses.replace(cfg, actor=dataclasses.replace(cfg.actor, policy="no-such-policy"))  # exits with 2
+    # A client with no router to reach fails at open and exits 1: a failure a restart might cure, unlike exit 2.
+    cfg = small_config(tmp_path, spawn_actors=1, evaluator=False, zenoh=ZenohConfig(mode="client", endpoint=free_tcp_endpoint()))
     spawned = learner_main_module.SpawnedProcesses(tmp_path, cfg)
     try:
-        with pytest.raises(learner_main_module.SpawnError, match="exited with 2 after 2 restarts"):
+        with pytest.raises(learner_main_module.SpawnError, match="exited with 1 after 2 restarts"):
             deadline = time.monotonic() + 120
             while time.monotonic() < deadline:
                 spawned.watch()
@@ -150,8 +150,8 @@ def test_spawned_actors_that_keep_dying_stop_the_run_with_a_clear_error(tmp_path
 
 
 def test_actors_spawned_by_a_resumed_learner_go_on_with_the_epsilon_schedule_and_fresh_seeds(tmp_path):
-    cfg = small_config(tmp_path, spawn_actors=2, evaluator=False)
-    cfg = dataclasses.replace(cfg, actor=dataclasses.replace(cfg.actor, policy="no-such-policy"))  # exits at once
+    # No learner for them to reach: the spawned actors are stopped at once, only their config is looked at.
+    cfg = small_config(tmp_path, spawn_actors=2, evaluator=False, zenoh=ZenohConfig(mode="client", endpoint=free_tcp_endpoint()))
     spawned = learner_main_module.SpawnedProcesses(tmp_path, cfg, accepted=30_000)
     spawned.stop()
     written = parse_cli(ActorConfig, ["--config", str(tmp_path / "actors.toml")], "")
