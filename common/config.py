@@ -267,8 +267,8 @@ class ActorConfig:
     checkpoint: str = ""
     """Local run: trained weights (a learner checkpoint or weights file), needed by a learned policy."""
     train: bool = False
-    """Run training actors (or with --evaluator the training evaluator) for the learner at --endpoint, until
-    stopped, instead of a local run."""
+    """Instead of a local run, run training actors for the learner at --endpoint until stopped.
+    With --evaluator: the learner's training evaluator."""
     episodes: int = 10
     """Local run: episodes to run (one per map seed from --map-seed-start)."""
     map_seed_start: int = 0
@@ -330,8 +330,9 @@ class LearnerConfig:
     serial: bool = False
     """Debug mode: one actor and the learner in this process, same components, no Zenoh."""
     max_minutes: float = 0.0
-    """Stop cleanly (checkpoint written, log finalized) once the whole run has lasted this many minutes, counted
-    across --resume: a resumed run gets only what its earlier parts left; 0 = no limit."""
+    """Stop cleanly (checkpoint written, log finalized) once the run has lasted this many minutes; 0 = no limit.
+    The whole run counts, across --resume: a resumed run gets what its earlier parts left (as their last
+    checkpoints counted)."""
     max_updates: int = 0
     """Stop cleanly after this many updates; 0 = no limit."""
     max_episodes: int = 0
@@ -622,6 +623,9 @@ def _learner_run(cfg: LearnerConfig) -> str | None:
         return f"--actor.policy {policy} trains {needed} network: it needs --model.arch {needed[-4:]} (got {arch!r})"
     if arch == "dtqn" and cfg.model.d_model % cfg.model.n_heads:
         return f"--model.d-model ({cfg.model.d_model}) must be a multiple of --model.n-heads ({cfg.model.n_heads})"
+    for name in ("checkpoint", "render", "evaluator"):  # python -m actors options the spawned actors cannot use
+        if getattr(cfg.actor, name):
+            return f"--actor.{name} is not for the learner's actors: they train with its weights (--evaluator adds the evaluator)"
     if cfg.serial and cfg.spawn_actors:
         return "--serial runs its one actor in this process: do not combine it with --spawn-actors"
     return None

@@ -83,6 +83,7 @@ def dtqn_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
         (["--model.history", "2"], "--model.history (2) must equal --actor.env.candidates.history (3)"),
         (["--actor.policy", "lstm"], "--actor.policy lstm trains an lstm network: it needs --model.arch lstm"),
         (["--actor.policy", "pf-fov", "--spawn-actors", "1"], "--actor.policy pf-fov: the learner trains haven"),
+        (["--actor.checkpoint", "x.pt", "--spawn-actors", "1"], "--actor.checkpoint is not for the learner's actors"),
     ],
 )
 def test_a_learner_config_error_is_one_line_and_leaves_no_process_port_or_file(
@@ -292,7 +293,7 @@ def test_max_minutes_counts_the_whole_run_across_resumes_and_help_says_so(tmp_pa
     # pass of updates (8) before that check.
     resumed = run(dataclasses.replace(cfg, resume=True, max_updates=0, max_minutes=spent), threading.Event())
     assert first.dqn.updates <= resumed.dqn.updates <= first.dqn.updates + 8
-    assert "counted across --resume" in help_text("learner")
+    assert "The whole run counts, across --resume" in help_text("learner")
 
 
 # -- 6. outputs are checked before the work; a child refusing its config is reported once ----------------
