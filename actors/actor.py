@@ -243,7 +243,8 @@ def _actor_process(cfg: ActorConfig, index: int, session=None) -> None:
             return parent.is_alive()
         return not (cfg.parent_pid and os.getppid() != cfg.parent_pid)
 
-    session = session or open_session(cfg.zenoh, "actor")
+    if session is None:
+        session = open_session(cfg.zenoh, "actor")
     actor_id = default_actor_id(index, cfg.actor_id) + ("-eval" if cfg.evaluator else "")
     link = ZenohActorLink(session, Keys(cfg.zenoh.namespace), actor_id)
     try:

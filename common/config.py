@@ -502,25 +502,23 @@ LSTM_METHODS = ("lstm", "lstm-mpc")
 """The methods whose network is the LSTM Q-network (ModelConfig.arch 'lstm'); the other learned ones use the DTQN."""
 
 
-def _at_least(lo: float) -> Any:
-    return lambda v: None if v >= lo else f"must be >= {lo}"
-
-
-def _positive(v: float) -> str | None:
-    return None if v > 0 else "must be > 0"
-
-
 def _rule(test: Any, text: str) -> Any:
+    """A field check: None when ``test(value)`` holds, else ``text`` (what the value must be)."""
     return lambda v: None if test(v) else text
 
 
+def _at_least(lo: float) -> Any:
+    return _rule(lambda v: v >= lo, f"must be >= {lo}")
+
+
+_positive = _rule(lambda v: v > 0, "must be > 0")
 _fraction = _rule(lambda v: 0 <= v <= 1, "must be in [0, 1]")
 _below_one = _rule(lambda v: 0 <= v < 1, "must be in [0, 1)")
 _up_to_one = _rule(lambda v: 0 < v <= 1, "must be in (0, 1]")
 
 
 def _one_of(*choices: str) -> Any:
-    return lambda v: None if v in choices else f"must be one of {', '.join(map(repr, choices))}"
+    return _rule(lambda v: v in choices, f"must be one of {', '.join(map(repr, choices))}")
 
 
 def _span(lo: float, strict: bool = False) -> Any:
