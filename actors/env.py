@@ -169,6 +169,8 @@ class HavenNavEnv(gym.Env):
         aim = cands.approach[action].copy()
         cover = int(cands.obstacle[action])
         paper = rc.shaping == "paper"
+        x0, y0, x1, y1 = world.cfg.bounds
+        reach = math.hypot(x1 - x0, y1 - y0)  # D: no goal distance exceeds it, so Phi >= 0
         limit = cc.decision_steps if steps is None else steps
         # Reward terms as plain floats (this loop runs every low-level step); r sums them in REWARD_TERMS order.
         progress = goal_progress = exposed = collision = time = subgoal = goal = timeout = 0.0
@@ -185,9 +187,9 @@ class HavenNavEnv(gym.Env):
             if paper:
                 r_progress = rc.w_progress * (d_sub - new_sub)
                 r_goal_progress = rc.w_goal_progress * (d_goal - new_goal)
-            else:  # gamma Phi(s') - Phi(s), Phi = -w d_goal
+            else:  # gamma Phi(s') - Phi(s), Phi = w (D - d_goal)
                 r_progress = 0.0
-                r_goal_progress = rc.w_potential * (d_goal - rc.gamma * new_goal)
+                r_goal_progress = rc.w_potential * ((rc.gamma - 1.0) * reach + d_goal - rc.gamma * new_goal)
             r_exposed = -rc.w_exposed * result.seen
             r_collision = -rc.w_collision * result.collision
             r_time = -rc.w_time

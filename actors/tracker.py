@@ -139,19 +139,35 @@ class HidingTracker:
         )
         return v_targets[int(np.argmin(cost))]
 
-    def command(self, world: World, target: np.ndarray) -> np.ndarray:
-        """The command u toward `target` for this step (binds itself to a new world's map). The velocity
-        target is re-planned every `replan_steps` steps, and at once for a new target."""
-        if world.obstacles is not self._map:
-            self.bind(world.cfg, world.obstacles)
+    def steer(
+        self,
+        world_cfg: WorldConfig,
+        obstacles: Obstacles,
+        step: int,
+        position: np.ndarray,
+        velocity: np.ndarray,
+        target: np.ndarray,
+        enemies: EnemyState,
+        enemy_velocity: np.ndarray,
+    ) -> np.ndarray:
+        """The command u toward `target` at low-level step `step`, from plain state (the 2D world and the
+        bridge alike). Binds itself to a new obstacle set; the velocity target is re-planned every
+        `replan_steps` steps, and at once for a new target."""
+        if obstacles is not self._map:
+            self.bind(world_cfg, obstacles)
             self._held = None
-        vel = world.velocity
-        key = (world.t, float(target[0]), float(target[1]))
+        tx, ty = float(target[0]), float(target[1])
         held = self._held
-        if held is None or key[1:] != held[1:3] or not 0 <= key[0] - held[0] < self.cfg.replan_steps:
-            pos = world.position
-            v = self.plan(pos, vel, self.route(pos, target), world.enemies, world.enemy_velocity)
-            self._held = held = (world.t, key[1], key[2], v)
-        return self.dynamics.command(held[3], vel)
+        if held is None or (tx, ty) != held[1:3] or not 0 <= step - held[0] < self.cfg.replan_steps:
+            v = self.plan(position, velocity, self.route(position, target), enemies, enemy_velocity)
+            self._held = held = (step, tx, ty, v)
+        return self.dynamics.command(held[3], velocity)
+
+    def command(self, world: World, target: np.ndarray) -> np.ndarray:
+        """The command u toward `target` for this step of `world`."""
+        return self.steer(
+            world.cfg, world.obstacles, world.t, world.position, world.velocity, target, world.enemies,
+            world.enemy_velocity,
+        )  # fmt: skip
 
     __call__ = command

@@ -131,14 +131,16 @@ class RewardConfig:
 
     shaping 'goal' (the default) pays potential-based shaping on the goal distance instead of the paper's
     per-leg progress and subgoal bonus, which pay for detours (about 73 per episode under uniform choice
-    against 24.6 for the direct route): gamma Phi(s') - Phi(s) with Phi = -w_potential d_goal, which leaves
-    the optimal policy unchanged (Ng et al., ICML 1999)."""
+    against 24.6 for the direct route): gamma Phi(s') - Phi(s) with Phi = w_potential (D - d_goal), D the
+    workspace diagonal, which leaves the optimal policy unchanged (Ng et al., ICML 1999). The constant D
+    keeps Phi >= 0: with Phi = -d_goal alone, standing still would earn (1 - gamma) d_goal per step, more
+    than the time penalty far from the goal, and greedy policies learned to wait."""
 
     shaping: str = "goal"
     """'goal': potential-based shaping on the goal distance, no w_progress, w_goal_progress or b_subgoal
     terms; 'paper': those three terms as SPEC section 3 writes them."""
     w_potential: float = 1.0
-    """shaping 'goal': Phi = -w_potential * d_goal (per m)."""
+    """shaping 'goal': Phi = w_potential * (D - d_goal) (per m)."""
 
     w_progress: float = 1.0
     """shaping 'paper': weight of subgoal progress d_{t-1}^sub - d_t^sub (per m)."""

@@ -1,5 +1,6 @@
-"""common/features.py on hand-built scenes: candidate masking rules, the 16-D features, the k-step history
-(SPEC section 2)."""
+"""common/candidates.py and common/features.py on hand-built scenes: the paper's candidate masking rules, the
+16-D features, the k-step history (SPEC section 2). The default's cover candidates and exposure features
+are in tests/test_cover.py."""
 
 from __future__ import annotations
 
@@ -10,19 +11,12 @@ import pytest
 from shapely.geometry import Point, Polygon, box
 from shapely.ops import nearest_points
 
-from common.config import CandidateConfig
-from common.features import (
-    FEATURE_NAMES,
-    N_FEATURES,
-    NO_ENEMY_DISTANCE,
-    History,
-    candidate_features,
-    centroids,
-    make_candidates,
-)
+from common.candidates import centroids, obstacle_candidates
+from common.config import EnvConfig, paper_env
+from common.features import FEATURE_NAMES, N_FEATURES, NO_ENEMY_DISTANCE, History, candidate_features
 from common.geometry import EnemyState, Obstacles, visibility_polygons
 
-CFG = CandidateConfig()
+CFG = paper_env(EnvConfig()).candidates
 RADIUS = 0.3
 PUSH = RADIUS + CFG.approach_margin  # approach points sit this far out from the nearest boundary point
 
@@ -34,7 +28,7 @@ def square(cx: float, cy: float, half: float) -> np.ndarray:
 
 def candidates(agent, goal, polys, region=()):
     obstacles = Obstacles(polys)
-    return make_candidates(
+    return obstacle_candidates(
         np.asarray(agent, float), np.asarray(goal, float), obstacles, centroids(polys), region, CFG, RADIUS
     )
 

@@ -4,9 +4,11 @@ One control period, on a robot or a Unity scene reached through ``zenoh-bridge-r
 
     PointCloud2 + Odometry (CDR)  ->  robot-frame points, map-frame pose
       -> PolyGen -> persistence filter -> Obstacles (convex polygons, map frame)
-      -> at a decision: candidates + 16-D features + k-step history, exactly as in 2D (common.features)
+      -> at a decision: candidates + features + k-step history, exactly as in 2D (common.candidates,
+         common.features), in the pipeline the checkpoint records (common.pipeline)
          -> selector: the 2D DTQN weights ('dtqn') or always the goal ('goal') -> subgoal
-      -> PotentialFieldController.force (the 2D controller, unchanged) -> force_to_twist -> Twist CDR on cmd_vel
+      -> the 2D tracker, unchanged (HidingTracker.steer, or PotentialFieldController.force in the paper
+         configuration) -> force_to_twist -> Twist CDR on cmd_vel
 
 The pieces:
 
@@ -18,9 +20,9 @@ The pieces:
 - :class:`Bridge`: the Zenoh side: subscribers that only store the newest bytes, one control period at a time
   (decode, plan, publish), the stale-input watchdog (zero twist), progress log lines, a status message.
 
-Decision rule as in ``actors.env.HavenNavEnv``: the high level re-decides when the subgoal is reached (within
-``subgoal_reached`` of it or ``approach_reached`` of its approach point) or after ``candidates.decision_steps``
-control periods; the controller tracks the subgoal every period in between. Safety: the twist is zero until
+Decision rule as in ``actors.env.HavenNavEnv`` (the same ``common.candidates.subgoal_reached``): the high
+level re-decides after ``candidates.decision_steps`` control periods, or earlier when the paper's subgoal is
+reached; the tracker follows the subgoal every period in between. Safety: the twist is zero until
 the persistence filter has seen ``t_pers`` clouds, whenever the cloud or the odometry is older than
 ``stale_timeout`` (wall clock, by arrival time, so robot and bridge clocks need not agree), at the goal, and
 on stop.
@@ -45,8 +47,10 @@ from actors.bridge import ros_msgs
 from actors.bridge.command import Pose2D, force_to_twist, wrap_angle
 from actors.bridge.polygen import PersistenceFilter, PolyGenConfig, polygen
 from actors.controller import PotentialFieldController
-from common.config import CandidateConfig, ControllerConfig, WorldConfig
-from common.features import History, candidate_features, centroids, make_candidates
+from actors.tracker import HidingTracker
+from common.candidates import centroids, make_candidates, subgoal_reached
+from common.config import TRACKERS, CandidateConfig, ControllerConfig, EnvConfig, TrackerConfig, WorldConfig
+from common.features import History, candidate_features
 from common.geometry import EnemyState, Obstacles, box_edges, seen_by, visibility_polygons, visibility_union
 from common.wire import PROTOCOL_VERSION, WireError
 
@@ -181,9 +185,14 @@ class BridgeConfig:
     progress_seconds: float = 5.0
     """Seconds between progress log lines; 0 = none."""
     candidates: CandidateConfig = dataclasses.field(default_factory=CandidateConfig)
-    """Candidates, masks, history and the decision hold H = decision_steps control periods, as in training."""
+    """Candidates, masks, features, history and the decision hold H = decision_steps control periods, as in
+    training. With selector 'dtqn' the checkpoint's pipeline replaces this, the tracker and its settings."""
     controller: ControllerConfig = dataclasses.field(default_factory=ControllerConfig)
-    """Potential-field weights and gains, as in training."""
+    """Potential-field weights and gains (tracker 'pf'), as in training."""
+    tracker: str = "hiding"
+    """Low-level tracker: 'hiding' (the default's, actors/tracker.py) or 'pf' (the paper's potential field)."""
+    hiding: TrackerConfig = dataclasses.field(default_factory=TrackerConfig)
+    """The hiding tracker's settings, as in training."""
 
     def __post_init__(self) -> None:
         if self.goal is not None:  # a TOML file gives a list
@@ -198,6 +207,8 @@ class BridgeConfig:
                 raise ValueError(f"bridge {name} must be a positive number, got {value!r}")
         if self.trigger not in TRIGGERS:
             raise ValueError(f"bridge trigger must be one of {TRIGGERS}, got {self.trigger!r}")
+        if self.tracker not in TRACKERS:
+            raise ValueError(f"bridge tracker must be one of {TRACKERS}, got {self.tracker!r}")
         if self.selector not in SELECTORS:
             raise ValueError(f"bridge selector must be one of {SELECTORS}, got {self.selector!r}")
         x0, y0, x1, y1 = self.bounds
@@ -405,14 +416,19 @@ def make_selector(cfg: BridgeConfig) -> Selector:
         raise ValueError("selector 'dtqn' needs a checkpoint (--bridge.checkpoint FILE), or use --bridge.selector goal")
     from actors.policies.haven import HavenPolicy
 
-    policy = HavenPolicy(checkpoint=cfg.checkpoint, hysteresis=cfg.hysteresis)
-    model_cfg = policy.model.cfg
-    if model_cfg.history != cfg.candidates.history or model_cfg.n_features != 16:
-        raise ValueError(
-            f"{cfg.checkpoint}: the DTQN reads k={model_cfg.history} x {model_cfg.n_features} features but the "
-            f"bridge builds k={cfg.candidates.history} x 16 (set --bridge.candidates.history)"
-        )
-    return policy
+    return HavenPolicy(checkpoint=cfg.checkpoint, hysteresis=cfg.hysteresis)
+
+
+def planner_pipeline(cfg: BridgeConfig, selector: Selector) -> EnvConfig:
+    """What the planner builds: the selector's checkpoint pipeline (candidates, features, k, H, tracker) when
+    it has one, else the bridge config's own; the world part is the bridge's."""
+    world = WorldConfig(bounds=cfg.bounds, dt=cfg.period, v_max=cfg.v_ref, agent_radius=cfg.agent_radius)
+    own = EnvConfig(world=world, candidates=cfg.candidates, controller=cfg.controller, tracker=cfg.tracker, hiding=cfg.hiding)
+    if hasattr(selector, "env_config"):
+        from actors.rollout import policy_env
+
+        return policy_env(selector, own)
+    return own
 
 
 # ------------------------------------------------------------------------------------------------- planner
@@ -465,6 +481,8 @@ class Decision:
 
     index: int
     """Chosen candidate slot (0 = the goal)."""
+    candidate_id: int
+    """The chosen candidate's identity (common.candidates.Candidates.ids): the hysteresis bonus follows it."""
     mask: np.ndarray
     """(C,) validity mask the choice was made under."""
     target: np.ndarray
@@ -488,8 +506,12 @@ class BridgePlanner:
         self.selector = selector if selector is not None else make_selector(cfg)
         self.polygen_config = cfg.polygen_config()
         self.persistence = PersistenceFilter(cfg.t_pers, cfg.persistence_window, cfg.match_distance, cfg.match_iou)
-        self.controller = PotentialFieldController(cfg.controller, cfg.v_ref, cfg.agent_radius, cfg.bounds)
-        self.history = History(cfg.candidates.history, cfg.candidates.history_mode)
+        self.pipeline = pipeline = planner_pipeline(cfg, self.selector)
+        self.candidates = pipeline.candidates
+        self.controller = PotentialFieldController(pipeline.controller, cfg.v_ref, cfg.agent_radius, cfg.bounds)
+        self.tracker = HidingTracker(pipeline.hiding) if pipeline.tracker == "hiding" else None
+        self.periods = 0
+        self.history = History(self.candidates.history, self.candidates.history_mode)
         self.wall_edges = box_edges(cfg.bounds)
         self.goal: np.ndarray | None = None if cfg.goal is None else np.array(cfg.goal, dtype=float)
         self.obstacles = Obstacles([])
@@ -559,11 +581,18 @@ class BridgePlanner:
         report = enemies if enemies is not None else no_enemies(cfg.enemy_fov_range, cfg.enemy_ring_range)
         state = report.state
         seeing = np.flatnonzero(seen_by(pos[None], state, self.obstacles.edges)[0])
+        vel = np.array([pose.vx, pose.vy])
         if self._decision_due(pos):
-            self._decide(pos, np.array([pose.vx, pose.vy]), state, seeing)
-        force = self.controller.force(
-            pos, self.decision.approach, self.obstacles, state, report.velocity, seeing, self._cover()
-        )
+            self._decide(pos, vel, state, seeing, report.velocity)
+        if self.tracker is not None:
+            force = self.tracker.steer(
+                self.pipeline.world, self.obstacles, self.periods, pos, vel, self.decision.approach, state, report.velocity
+            )
+        else:
+            force = self.controller.force(
+                pos, self.decision.approach, self.obstacles, state, report.velocity, seeing, self._cover()
+            )
+        self.periods += 1
         v, omega = force_to_twist(force, pose.yaw, cfg.period, cfg.v_max, cfg.omega_max, cfg.heading_scaling)
         self.periods_since_decision += 1
         return Command(v, omega, "track", (float(force[0]), float(force[1])))
@@ -574,39 +603,43 @@ class BridgePlanner:
         d = self.decision
         if d.index == 0:
             return -1
-        cc = self.cfg.candidates
+        cc = self.candidates
         ax, ay = float(d.approach[0]), float(d.approach[1])
         near = self.obstacles.near_list(ax, ay, self.cfg.agent_radius + cc.approach_margin + 0.3)
         return min(near, key=lambda hit: hit[2])[3] if near else -1
 
     def _decision_due(self, pos: np.ndarray) -> bool:
         d = self.decision
-        if d is None or self.periods_since_decision >= self.cfg.candidates.decision_steps:
+        if d is None or self.periods_since_decision >= self.candidates.decision_steps:
             return True
-        if d.index == 0:
-            return False
-        cc = self.cfg.candidates
-        return bool(np.hypot(*(pos - d.target)) <= cc.subgoal_reached or np.hypot(*(pos - d.approach)) <= cc.approach_reached)
+        return subgoal_reached(self.candidates, self._cands, d.index, (float(pos[0]), float(pos[1])))
 
-    def _decide(self, pos: np.ndarray, vel: np.ndarray, enemies: EnemyState, seeing: np.ndarray) -> None:
-        cfg = self.cfg
-        ray_edges = np.concatenate([self.obstacles.edges.reshape(-1, 2, 2), self.wall_edges])
-        union = visibility_union(visibility_polygons(enemies, ray_edges, cfg.n_rays))
+    def _decide(self, pos: np.ndarray, vel: np.ndarray, enemies: EnemyState, seeing: np.ndarray, enemy_vel: np.ndarray) -> None:
+        cfg, cc = self.cfg, self.candidates
+        union = None
+        if cc.generator == "paper":  # the paper's mask tests the ray-cast FoV union, as in 2D
+            ray_edges = np.concatenate([self.obstacles.edges.reshape(-1, 2, 2), self.wall_edges])
+            union = visibility_union(visibility_polygons(enemies, ray_edges, cfg.n_rays))
         cands = make_candidates(
-            pos, self.goal, self.obstacles, self.obstacle_centroids, union, cfg.candidates, cfg.agent_radius
+            cc, pos, self.goal, self.obstacles, self.obstacle_centroids, union, cfg.agent_radius, enemies, enemy_vel,
+            cfg.bounds,
+        )  # fmt: skip
+        features = candidate_features(
+            pos, vel, self.goal, cands, enemies, self.obstacles.edges, len(seeing) > 0, cc.features, enemy_vel, cfg.v_ref
         )
-        features = candidate_features(pos, vel, self.goal, cands, enemies, self.obstacles.edges, len(seeing) > 0)
         seq, pad = self.history.build(features)
         obs = {"obs": seq, "obs_mask": cands.mask.astype(np.uint8), "pad_mask": pad}
-        prev = None if self.decision is None else self.decision.index
+        prev = None if self.decision is None else cands.slot_of(self.decision.candidate_id)
         index = int(self.selector.select(obs, {"prev_action": prev, "action_mask": cands.mask.copy()}))
         if not (0 <= index < cands.count and cands.mask[index]):
             self.invalid_choices += 1  # a selector bug must not steer the robot: the goal is always valid
             index = 0
         self.history.commit(features[index])
+        self._cands = cands
         self.decision = Decision(
-            index, cands.mask.copy(), cands.points[index].copy(), cands.approach[index].copy(), len(self.obstacles)
-        )
+            index, int(cands.ids[index]), cands.mask.copy(), cands.points[index].copy(), cands.approach[index].copy(),
+            len(self.obstacles),
+        )  # fmt: skip
         self.periods_since_decision = 0
         self.decision_count += 1
 

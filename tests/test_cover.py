@@ -1,0 +1,289 @@
+"""The default pipeline of SPEC section 7 on hand-built scenes and real worlds: cover candidates and their
+masks, the exposure features, the hiding tracker, world clones, the oracle, the hysteresis that follows a
+candidate's identity, and the pipeline a checkpoint records."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from actors.env import HavenNavEnv
+from actors.policies.oracle import OraclePolicy
+from actors.tracker import HidingTracker
+from actors.world import World
+from common.candidates import GOAL_ID, OBSTACLE_ID, RING_ID, Candidates, cover_candidates, subgoal_reached
+from common.config import ConfigError, EnvConfig, TrackerConfig, WorldConfig, method_env, paper_env
+from common.features import EXPOSURE_FEATURE_NAMES, candidate_features, exposure_features
+from common.geometry import EnemyState, Obstacles
+from common.pipeline import env_from_record, pipeline_record
+
+CFG = EnvConfig().candidates
+BOUNDS = (-5.0, -5.0, 15.0, 15.0)
+RADIUS = 0.3
+
+
+def square(cx: float, cy: float, half: float) -> np.ndarray:
+    return np.array([[cx - half, cy - half], [cx + half, cy - half], [cx + half, cy + half], [cx - half, cy + half]])
+
+
+def enemy(x: float, y: float, heading: float, vx: float = 0.0, vy: float = 0.0) -> tuple[EnemyState, np.ndarray]:
+    return EnemyState(np.array([[x, y]]), np.array([heading]), np.array([math.radians(60)]), 5.0, 1.5), np.array([[vx, vy]])
+
+
+def cover(agent, goal, polys, enemies, velocity, cfg=CFG) -> Candidates:
+    return cover_candidates(np.array(agent, float), np.array(goal, float), Obstacles(polys), enemies, velocity, BOUNDS, cfg, RADIUS)
+
+
+# -- cover candidates ---------------------------------------------------------------------------------------
+
+
+def test_cover_point_is_on_the_side_hidden_from_the_enemy():
+    # An enemy west of a box, looking east at it: the box's cover point is on its east side, in its shadow.
+    box = square(5.0, 5.0, 1.0)
+    e, v = enemy(1.0, 5.0, 0.0)
+    c = cover((5.0, 1.0), (14.0, 14.0), [box], e, v)
+    assert c.ids[0] == GOAL_ID and c.mask[0]
+    slot = int(np.flatnonzero(c.ids == OBSTACLE_ID + 0)[0])
+    assert c.mask[slot] and c.obstacle[slot] == 0
+    x, y = c.points[slot]
+    assert x > 6.0, "the offered point is behind the box, seen from the enemy"
+    assert Obstacles([box]).distance((x, y)) >= RADIUS + CFG.cover_margin - 1e-6
+    np.testing.assert_array_equal(c.points, c.approach)
+
+
+def test_ring_points_are_masked_in_view_inside_obstacles_and_outside_the_walls():
+    # The agent in a corner: ring points beyond the walls are masked; so is a ring point an enemy sees now
+    # and one inside an obstacle.
+    agent = (-4.0, 5.0)
+    box = square(-4.0, 7.5, 0.8)  # covers the ring's north point (-4, 7.5)
+    e, v = enemy(-4.0, 0.5, math.pi / 2)  # looks north along the agent's column from below: sees (-4, 2.5)
+    c = cover(agent, (14.0, 14.0), [box], e, v)
+    ring = {int(i) - RING_ID: s for s, i in enumerate(c.ids) if i >= RING_ID}
+    assert len(ring) == CFG.ring_points == 8
+    angles = 2 * np.pi * np.arange(8) / 8
+    for j, slot in ring.items():
+        np.testing.assert_allclose(c.points[slot], np.array(agent) + CFG.ring_radius * np.array([math.cos(angles[j]), math.sin(angles[j])]))
+    assert not c.mask[ring[4]], "west of the agent is outside the walls"
+    assert not c.mask[ring[2]], "north is inside the obstacle"
+    assert not c.mask[ring[6]], "south is in the enemy's view"
+    assert c.mask[ring[0]], "east is free and hidden"
+
+
+def test_cover_candidates_fill_c_slots_and_refuse_a_ring_without_room():
+    polys = [square(float(x), 4.0, 0.6) for x in range(-3, 9, 2)]
+    e, v = enemy(10.0, 0.0, math.pi)
+    c = cover((0.0, 0.0), (14.0, 14.0), polys, e, v)
+    assert c.count == CFG.max_candidates == 15
+    n_obstacle = int(((c.ids >= OBSTACLE_ID) & (c.ids < RING_ID)).sum())
+    assert n_obstacle == min(len(polys), CFG.max_candidates - 1 - CFG.ring_points)
+    assert len(set(c.ids[c.ids >= 0].tolist())) == int((c.ids >= 0).sum()), "identities are unique"
+    with pytest.raises(ValueError, match="room"):
+        cover((0.0, 0.0), (14.0, 14.0), polys, e, v, dataclasses.replace(CFG, max_candidates=5))
+
+
+def test_decisions_of_the_cover_generator_never_end_on_reach_but_the_papers_do():
+    e, v = enemy(10.0, 0.0, math.pi)
+    c = cover((0.0, 0.0), (14.0, 14.0), [square(3.0, 3.0, 1.0)], e, v)
+    for slot in range(c.count):
+        assert not subgoal_reached(CFG, c, slot, tuple(c.approach[slot]))
+    paper = paper_env(EnvConfig()).candidates
+    assert subgoal_reached(paper, c, 1, tuple(c.approach[1])) and not subgoal_reached(paper, c, 0, (14.0, 14.0))
+
+
+def test_slot_of_follows_identity_through_a_re_sort():
+    c = Candidates(np.zeros((3, 2)), np.zeros((3, 2)), np.array([True, True, False]), np.array([-1, 2, 5]), np.array([0, 3, 6]))
+    assert c.slot_of(3) == 1 and c.slot_of(0) == 0
+    assert c.slot_of(6) is None, "offered but masked"
+    assert c.slot_of(99) is None and c.slot_of(None) is None
+
+
+# -- exposure features --------------------------------------------------------------------------------------
+
+
+def test_exposure_features_see_a_path_through_a_cone_and_a_hidden_cover():
+    # The enemy at (0, 5) looks east; the agent at (3, 0). Going to A (1.5, 8) crosses the cone; B (6, 0)
+    # stays south of it. C (4.5, 5) lies in the sector but in the shadow of a box at (3, 5).
+    e, v = enemy(0.0, 5.0, 0.0)
+    box = square(3.0, 5.0, 0.7)
+    pts = np.array([[14.0, 14.0], [1.5, 8.0], [6.0, 0.0], [4.5, 5.0]])
+    c = Candidates(pts, pts.copy(), np.ones(4, bool), np.full(4, -1), np.arange(4))
+    f = exposure_features(np.array([3.0, 0.0]), np.array([14.0, 14.0]), c, e, v, Obstacles([box]), 1.0)
+    path_seen, stay_seen, margin, facing, d_goal = f.T
+    assert path_seen[1] > 0.2 and path_seen[2] == 0.0
+    assert stay_seen[2] == 0.0 and stay_seen[3] == 0.0, "C is in the box's shadow"
+    assert margin[1] > 0 and margin[2] > 0 and margin[3] < 0, "C is inside the sector (the margin ignores occlusion)"
+    assert facing[3] == pytest.approx(1.0) and facing[2] < facing[3]
+    np.testing.assert_allclose(d_goal, np.hypot(*(np.array([14.0, 14.0]) - pts).T))
+
+
+def test_exposure_schema_extends_the_papers_sixteen():
+    e, v = enemy(0.0, 5.0, 0.0)
+    c = cover((3.0, 0.0), (14.0, 14.0), [square(6.0, 5.0, 0.7)], e, v)
+    args = (np.array([3.0, 0.0]), np.zeros(2), np.array([14.0, 14.0]), c, e, Obstacles([square(6.0, 5.0, 0.7)]), False)
+    paper = candidate_features(*args)
+    full = candidate_features(*args, "exposure", v, 1.0)
+    assert full.shape == (c.count, len(EXPOSURE_FEATURE_NAMES)) == (15, 21)
+    np.testing.assert_array_equal(full[:, :16], paper)
+    assert np.all(full[~c.mask & (c.ids < 0)] == 0), "padding stays zero"
+    with pytest.raises(ValueError, match="enemy_velocity"):
+        candidate_features(*args, "exposure")
+    with pytest.raises(ValueError, match="unknown feature schema"):
+        candidate_features(*args, "nope", v)
+
+
+# -- the hiding tracker -------------------------------------------------------------------------------------
+
+
+def _world(**kw) -> World:
+    return World(dataclasses.replace(WorldConfig(), **kw), 0, 0)
+
+
+def test_hiding_tracker_reaches_the_goal_around_an_obstacle_in_the_way():
+    # One wide obstacle right on the diagonal, no enemies: a local planner alone stalls against its face.
+    world = World(WorldConfig(n_enemies=(0, 0)), 0, 0)
+    world = World(world.cfg, 0, 0, world_map=type(world.map)((square(5.0, 5.0, 2.0),), world.cfg.bounds))
+    tracker = HidingTracker()
+    while not world.done:
+        world.step(tracker(world, world.goal))
+    assert world.success and not world.collided and world.t < 400
+
+
+def test_hiding_tracker_waits_for_a_cone_to_pass_instead_of_walking_into_it():
+    # An enemy walks east along y = 6 looking south at the agent's straight path to a target at (0, 8):
+    # the PF-free straight line would cross its cone; the tracker hides until it is past.
+    cfg = WorldConfig(n_obstacles=(0, 0), n_enemies=(0, 0))
+    tracker = HidingTracker()
+    tracker.bind(cfg, Obstacles([]))
+    pos, vel, target = np.array([0.0, 0.0]), np.zeros(2), np.array([0.0, 8.0])
+    ahead, v = enemy(-2.0, 6.0, -math.pi / 2, 0.3, 0.0)
+    chosen = tracker.plan(pos, vel, target, ahead, v)
+    free = tracker.plan(pos, vel, target, EnemyState(np.zeros((0, 2)), np.zeros(0), np.zeros(0), 5.0, 1.5), np.zeros((0, 2)))
+    assert free[1] > 0.9, "with nobody around it heads straight for the target"
+    assert chosen[1] < 0.5, "with the cone ahead it does not walk on into it"
+
+
+def test_hiding_tracker_holds_its_plan_for_replan_steps_and_replans_for_a_new_target():
+    world = _world()
+    tracker = HidingTracker(TrackerConfig(replan_steps=3))
+    tracker(world, world.goal)
+    first = tracker._held
+    world.step(np.zeros(2))
+    tracker(world, world.goal)
+    assert tracker._held is first
+    tracker(world, np.array([0.0, 10.0]))
+    assert tracker._held is not first and tracker._held[1:3] == (0.0, 10.0)
+
+
+# -- clones and the oracle ----------------------------------------------------------------------------------
+
+
+def test_a_clone_stepped_alike_stays_bit_identical_contacts_included():
+    world = World(WorldConfig(), 5, 2)
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        world.step(rng.normal(size=2) * 2)
+    twin = world.clone()
+    for u in rng.normal(size=(300, 2)) * 2:
+        if world.done:
+            break
+        world.step(u)
+        twin.step(u)
+    np.testing.assert_array_equal(np.array(world.trajectory), np.array(twin.trajectory))
+    assert world.metrics() == twin.metrics() and world.collision_steps > 0, "the scene has contacts"
+    fresh = world.clone(np.random.default_rng(123)) if not world.done else None
+    if fresh is not None:
+        fresh.step(np.zeros(2))
+        assert fresh.t == world.t + 1
+
+
+def test_fair_clones_draw_other_noise_than_the_world():
+    world = World(WorldConfig(), 5, 2)
+    a, b = world.clone(), world.clone(np.random.default_rng(7))
+    for _ in range(20):
+        world.step(np.zeros(2))
+        a.step(np.zeros(2))
+        b.step(np.zeros(2))
+    np.testing.assert_array_equal(world.enemy_pos, a.enemy_pos)
+    assert not np.array_equal(world.enemy_pos, b.enemy_pos)
+
+
+def test_oracle_costs_are_the_lookahead_it_claims():
+    env = HavenNavEnv()
+    obs, info = env.reset(options={"map_seed": 3, "episode_seed": 1})
+    oracle = OraclePolicy(lookahead=6)
+    oracle.attach(env)
+    costs = oracle.costs(obs)
+    assert set(costs) == set(np.flatnonzero(obs["obs_mask"]).tolist())
+    assert all(c >= 0 for c in costs.values())
+    assert oracle.select(obs, info) in costs
+    assert env.world.t == 0, "the oracle never moves the real world"
+    with pytest.raises(RuntimeError, match="attach"):
+        OraclePolicy().costs(obs)
+
+
+def test_an_oracle_that_knows_the_future_predicts_each_decision_exactly():
+    # fair=False: the clones replay the world's own noise, so the cost of the chosen candidate over the
+    # decision period is exactly what the real decision then costs (clones are bit-identical).
+    env = HavenNavEnv()
+    obs, info = env.reset(options={"map_seed": 4, "episode_seed": 2})
+    oracle = OraclePolicy(fair=False, w_time=0.0)
+    oracle.attach(env)
+    for _ in range(8):
+        costs = oracle.costs(obs)
+        action = min(costs, key=costs.get)
+        obs, _, term, trunc, info = env.step(action)
+        assert info["cost"] == pytest.approx(costs[action])
+        if term or trunc:
+            break
+
+
+# -- hysteresis by identity, pipelines in checkpoints -------------------------------------------------------
+
+
+def test_prev_action_names_the_slot_of_the_same_candidate_after_a_re_sort():
+    env = HavenNavEnv(paper_env(EnvConfig()))
+    obs, info = env.reset(options={"map_seed": 3, "episode_seed": 1})
+    moved = 0
+    for _ in range(12):
+        valid = np.flatnonzero(obs["obs_mask"])
+        action = int(valid[-1])
+        chosen = int(env.cands.ids[action])
+        obs, _, term, trunc, info = env.step(action)
+        if term or trunc:
+            break
+        prev = info["prev_action"]
+        if prev is not None:
+            assert env.cands.ids[prev] == chosen, "the bonus goes to the same obstacle, not the same slot"
+            moved += prev != action
+        else:
+            assert env.cands.slot_of(chosen) is None
+    assert moved, "the scene should re-sort a previous choice into another slot at least once"
+
+
+def test_a_pipeline_record_round_trips_and_guards_its_feature_names():
+    env = EnvConfig()
+    record = pipeline_record(env)
+    assert record["feature_names"] == list(EXPOSURE_FEATURE_NAMES)
+    other_world = dataclasses.replace(env, world=dataclasses.replace(env.world, n_enemies=(7, 7)))
+    back = env_from_record(record, other_world)
+    assert back.world.n_enemies == (7, 7) and back.candidates == env.candidates and back.tracker == "hiding"
+    assert env_from_record(None, env) == paper_env(env), "a checkpoint from before records is the paper's"
+    with pytest.raises(ConfigError, match="features"):
+        env_from_record({**record, "feature_names": record["feature_names"][::-1]}, env)
+    with pytest.raises(ConfigError, match="lacks"):
+        env_from_record({"candidates": record["candidates"]}, env)
+
+
+def test_paper_configuration_is_sections_two_and_three():
+    paper = method_env("haven-paper", EnvConfig())
+    assert method_env("haven", EnvConfig()) == EnvConfig()
+    assert (paper.candidates.generator, paper.candidates.features) == ("paper", "paper")
+    assert (paper.candidates.max_candidates, paper.candidates.decision_steps) == (9, 20)
+    assert paper.reward.shaping == "paper" and paper.tracker == "pf"
+    obs, _ = HavenNavEnv(paper).reset(options={"map_seed": 0, "episode_seed": 0})
+    assert obs["obs"].shape == (9, 3, 16)
+    obs, _ = HavenNavEnv().reset(options={"map_seed": 0, "episode_seed": 0})
+    assert obs["obs"].shape == (15, 3, 21)
