@@ -223,5 +223,3 @@ class HavenNavEnv(gym.Env):
     def episode_metrics(self) -> dict[str, float]:
         return episode_metrics(self.world, self.episode_return, self.decisions)
 
-
-gym.register(id="HavenNav-v0", entry_point="actors.env:HavenNavEnv")

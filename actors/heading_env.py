@@ -305,5 +305,3 @@ def make_env(policy: str, config: EnvConfig, map_seeds: Sequence[int] | None = N
         return HavenNavEnv(config, map_seeds, tracker=MPPITracker())
     return HavenNavEnv(config, map_seeds)
 
-
-gym.register(id="HeadingNav-v0", entry_point="actors.heading_env:HeadingNavEnv")

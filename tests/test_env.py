@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -22,9 +25,27 @@ def config(**world) -> EnvConfig:
     return dataclasses.replace(EnvConfig(), world=dataclasses.replace(WorldConfig(), **world))
 
 
-def test_gymnasium_env_checker_passes():
-    check_env(HavenNavEnv(), skip_render_check=True)
-    assert isinstance(gym.make("HavenNav-v0").unwrapped, HavenNavEnv)
+def test_gymnasium_env_checker_passes_on_the_env_gymnasium_makes():
+    env = gym.make("HavenNav-v0", render_mode="rgb_array")
+    assert isinstance(env.unwrapped, HavenNavEnv)
+    check_env(env.unwrapped)  # the checker wants the env without make's wrappers
+    env.reset(seed=0)
+    assert env.render().ndim == 3
+
+
+def test_importing_the_package_registers_the_envs_without_loading_torch():
+    """Fresh interpreters, as a user's script starts: `import actors` or the "actors:" prefix is enough."""
+    scripts = [
+        """import sys, actors, gymnasium
+assert "torch" not in sys.modules and "actors.env" not in sys.modules
+assert gymnasium.spec("HeadingNav-v0").entry_point == "actors.heading_env:HeadingNavEnv"
+gymnasium.make("HavenNav-v0")""",
+        """import gymnasium; gymnasium.make("actors:HavenNav-v0")""",
+    ]
+    repo = Path(__file__).resolve().parents[1]
+    for script in scripts:
+        done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=repo, timeout=120)
+        assert done.returncode == 0, done.stderr
 
 
 def test_observations_and_reset_options():
