@@ -147,12 +147,6 @@ def heading_transitions(batch: Mapping[str, Any]) -> tuple[dict[str, np.ndarray]
     return {name: np.ascontiguousarray(rows[name][keep], dtype=FIELDS[name]) for name in FIELDS}, int(b - keep.sum())
 
 
-def _log_source(path: str) -> Path:
-    """A run directory stands for its log/ directory (learner/__main__.py writes the log there)."""
-    p = Path(path)
-    return p / "log" if p.is_dir() and (p / "log").is_dir() else p
-
-
 def load_dataset(
     sources: Iterable[str], max_transitions: int, seed: int = 0, report: ReadReport | None = None
 ) -> HeadingDataset:
@@ -162,7 +156,7 @@ def load_dataset(
     """
     if max_transitions < 1:
         raise ValueError(f"max_transitions must be >= 1, got {max_transitions}")
-    paths = [_log_source(s) for s in sources]
+    paths = list(sources)  # files, log directories or run directories (learner.log.log_files)
     if not paths:
         raise ValueError("no log given (--log RUN_DIR)")
     rng = np.random.default_rng([seed, 0xC91])

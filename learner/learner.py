@@ -132,9 +132,7 @@ class Learner:
 
     def _on_episode(self, summary: dict[str, Any]) -> None:
         if self.recorder is not None:
-            # The wire says "no time" with None, the log's schema with NaN (JSON null).
-            ttg = summary["time_to_goal"]
-            self.recorder.write_episode({**summary, "time_to_goal": math.nan if ttg is None else ttg})
+            self.recorder.write_episode(summary)
         lo, hi = self.cfg.actor.eval_maps
         if summary["epsilon"] == 0.0 and lo <= summary["map_seed"] < hi:
             key = (summary["actor"], summary["policy"], summary["policy_version"])

@@ -14,15 +14,20 @@ rotating to the next file once one reaches ``max_bytes``. Three channels, all me
 - ``/stats``: learner scalars (any flat ``{name: number | bool | str}``); the schema lists the names seen first.
 
 Numbers. Floats are written as the shortest decimal that reads back to the same float32 (orjson), so f4
-arrays round-trip bit for bit; JSON has no NaN or infinity, so a non-finite float is written as ``null`` and
-read back as NaN (``time_to_goal`` of a failed episode is the expected case; non-finite transition values
-are counted in ``RecorderStats.nonfinite_values``). That ``null`` is the one place a message leaves its
-schema's letter: Foxglove rejects a schema whose field type is ``["number", "null"]``.
+arrays round-trip bit for bit. JSON has no NaN or infinity, and Foxglove rejects a schema whose field type is
+``["number", "null"]``, so a value that is undefined is left out: ``time_to_goal`` of a failed episode (the
+one episode field the schema does not require) and a learner stat without a value yet; both read back as
+NaN. A non-finite transition value (an actor's bug) is written as ``null``, outside the schema, read back as
+NaN and counted in ``RecorderStats.nonfinite_values``.
 
 Hot path. ``write_*`` validates and copies on the caller's thread (a few microseconds per transition) and hands
 the work to one background thread, which JSON-encodes, compresses and writes. The hand-off queue is bounded:
 when it is full the caller blocks (backpressure, with a logged warning and ``RecorderStats.blocked_*``), so
 nothing is dropped. ``bench/log.py`` prints the figures behind this choice.
+
+Integrity. Chunks, the data section and the summary each carry a CRC, and the writer holds an exclusive
+``flock`` on a file while it writes it, so ``info`` tells a finalized file from a damaged one, and a file
+being written from one whose writer died.
 
 Crash safety. Chunks end only between batches, and the file is flushed to the OS after every chunk and at
 least every ``flush_interval`` seconds, so after SIGKILL everything up to the last complete chunk is readable
@@ -46,6 +51,7 @@ import datetime
 import functools
 import io
 import logging
+import math
 import numbers
 import os
 import queue
@@ -54,6 +60,7 @@ import struct
 import sys
 import threading
 import time
+import zlib
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -61,6 +68,11 @@ from typing import Any, BinaryIO
 import numpy as np
 import orjson
 import zstandard
+
+try:
+    import fcntl
+except ImportError:  # Windows: no advisory locks, so `info` cannot tell a live writer from a dead one
+    fcntl = None
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
@@ -135,7 +147,9 @@ EPISODE_FIELDS: dict[str, type] = {
     "exposure": float, "min_clearance": float, "return": float, "steps": int, "decisions": int,
 }
 """Keys an episode summary must have (SPEC section 4) and the type each is written as; extra scalar keys are
-kept. A float that is NaN (``time_to_goal`` of a failed episode) is written as JSON null."""
+kept."""
+_UNDEFINED_UNLESS_SUCCESS = "time_to_goal"
+"""The episode field without a value (None or NaN) unless the episode succeeded; then left out of the message."""
 
 _JSON_TYPES = {str: "string", int: "integer", float: "number", bool: "boolean"}
 
@@ -143,14 +157,16 @@ _JSON_TYPES = {str: "string", int: "integer", float: "number", bool: "boolean"}
 # ---------------------------------------------------------------------------------------------------------
 # Schemas
 
-def _schema_document(title: str, description: str, properties: dict[str, Any]) -> bytes:
+def _schema_document(title: str, description: str, properties: dict[str, Any],
+                     required: list[str] | None = None) -> bytes:
+    """A JSON Schema object document; every property is required unless ``required`` lists fewer."""
     return orjson.dumps({
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "title": title,
         "description": description,
         "type": "object",
         "properties": properties,
-        "required": list(properties),
+        "required": list(properties) if required is None else required,
     })
 
 
@@ -179,13 +195,15 @@ def transition_schema() -> bytes:
 def episode_schema() -> bytes:
     """JSON Schema of one ``/episodes`` message."""
     properties: dict[str, Any] = {name: {"type": _JSON_TYPES[tp]} for name, tp in EPISODE_FIELDS.items()}
-    properties["time_to_goal"]["description"] = "s; null when the episode did not reach the goal"
-    return _schema_document("haven.Episode", "One finished episode (SPEC 4 and 5).", properties)
+    properties[_UNDEFINED_UNLESS_SUCCESS]["description"] = "s; absent when the episode did not reach the goal"
+    required = [name for name in properties if name != _UNDEFINED_UNLESS_SUCCESS]
+    return _schema_document("haven.Episode", "One finished episode (SPEC 4 and 5).", properties, required)
 
 
 def _stats_schema(fields: Mapping[str, str]) -> bytes:
+    # Nothing required: a stat without a value yet (the loss before the first update) is left out.
     return _schema_document("haven.LearnerStats", "Periodic learner scalars.",
-                            {name: {"type": tp} for name, tp in fields.items()})
+                            {name: {"type": tp} for name, tp in fields.items()}, [])
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -307,6 +325,10 @@ def _encode_episode(summary: Mapping[str, Any]) -> bytes:
     for name, value in summary.items():
         tp = EPISODE_FIELDS.get(name)
         value = _scalar(value)
+        if name == _UNDEFINED_UNLESS_SUCCESS and (value is None or (isinstance(value, float) and math.isnan(value))):
+            continue
+        if tp is float and isinstance(value, numbers.Real) and not math.isfinite(value):
+            raise ValueError(f"episode summary {name!r}: must be finite, got {value!r}")
         if tp is None and not isinstance(value, (str, int, float, type(None))):
             raise ValueError(f"episode summary {name!r}: extra keys must be scalars, got {value!r}")
         try:
@@ -325,8 +347,9 @@ def _encode_stats(stats: Mapping[str, Any]) -> tuple[bytes, dict[str, str]]:
         value = _scalar(value)
         if not isinstance(name, str) or not isinstance(value, (str, numbers.Real)):
             raise ValueError(f"learner stats map names to numbers, booleans or strings; got {name!r}: {value!r}")
-        message[name] = value
         types[name] = "boolean" if isinstance(value, bool) else "string" if isinstance(value, str) else "number"
+        if not (isinstance(value, float) and not math.isfinite(value)):
+            message[name] = value
     return _dumps(message, "learner stats"), types
 
 
@@ -357,8 +380,11 @@ class _LogFile:
     def __init__(self, path: Path):
         self.path = path
         self._stream = open(path, "xb")  # never clobber an existing log
+        if fcntl is not None:  # released when the file is closed or the process dies: see _being_written
+            fcntl.flock(self._stream.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         # The Writer would close chunks by size in mid-batch; a limit it never reaches leaves that to flush().
-        self._writer = Writer(self._stream, chunk_size=1 << 62, compression=CompressionType.ZSTD)
+        self._writer = Writer(self._stream, chunk_size=1 << 62, compression=CompressionType.ZSTD,
+                              enable_data_crcs=True)
         self._writer.start(library=_LIBRARY)
         self._stream.flush()
         self._channels: dict[str, int] = {}
@@ -679,6 +705,9 @@ class ReadReport:
     files: list[Path] = dataclasses.field(default_factory=list)
     finalized: list[Path] = dataclasses.field(default_factory=list)
     """Files with a summary, footer and closing magic."""
+    damaged: list[Path] = dataclasses.field(default_factory=list)
+    """Finalized files whose data section or summary no longer matches its CRC: bytes changed after writing
+    (``recover`` rewrites what is readable)."""
     bytes_total: int = 0
     bytes_unreadable: int = 0
     """Bytes of incomplete trailing records (a crash) and of complete records that failed to parse."""
@@ -700,11 +729,12 @@ class ReadReport:
     @property
     def clean(self) -> bool:
         """Every file finalized and every byte and message read."""
-        return not (self.unfinalized or self.bytes_unreadable or self.skipped_messages or self.partial_batches)
+        return not (self.unfinalized or self.damaged or self.bytes_unreadable or self.skipped_messages
+                    or self.partial_batches)
 
     def summary(self) -> str:
-        text = (f"{len(self.files)} file(s), {len(self.finalized)} finalized; {self.records} records from "
-                f"{self.messages} messages")
+        text = (f"{len(self.files)} file(s), {len(self.finalized)} finalized ({len(self.damaged)} damaged); "
+                f"{self.records} records from {self.messages} messages")
         if not self.clean:
             text += (f"; {self.bytes_unreadable} of {self.bytes_total} bytes unreadable "
                      f"({self.corrupt_records} corrupt records), {self.skipped_messages} messages skipped, "
@@ -714,12 +744,15 @@ class ReadReport:
 
 def log_files(source: str | os.PathLike[str] | Iterable[str | os.PathLike[str]], prefix: str = "log"
               ) -> list[Path]:
-    """The MCAP files of ``source``: a file, a run directory (its ``{prefix}-NNNN.mcap`` in index order)
-    or an iterable of either. A missing path or a directory without logs raises LogError."""
+    """The MCAP files of ``source``: a file, a directory of ``{prefix}-NNNN.mcap`` files (in index order), a
+    learner run directory (its ``log/`` directory, where ``python -m learner`` writes them) or an iterable
+    of these. A missing path or a directory without logs raises LogError."""
     items = [source] if isinstance(source, (str, os.PathLike)) else list(source)
     paths: list[Path] = []
     for item in items:
         path = Path(item)
+        if path.is_dir() and not _indexed_logs(path, prefix) and (path / "log").is_dir():
+            path = path / "log"
         if path.is_dir():
             found = [p for _, p in _indexed_logs(path, prefix)]
             if not found:
@@ -783,6 +816,9 @@ def _scan(path: Path, report: ReadReport) -> Iterator[tuple[Schema | None, Chann
         f.seek(len(head))
         position = len(head)
         in_summary = False
+        # CRC-32 of the data section (magic included) and of the summary, checked against DataEnd and Footer.
+        crc = zlib.crc32(head)
+        crc_ok = True
         while True:
             frame = f.read(_FRAME.size)
             if len(frame) < _FRAME.size:
@@ -796,9 +832,19 @@ def _scan(path: Path, report: ReadReport) -> Iterator[tuple[Schema | None, Chann
                 if f.read(len(_MAGIC)) == _MAGIC and position + len(_MAGIC) == size:
                     report.finalized.append(path)
                     position = size
+                    # The summary CRC covers the footer up to its own field; 0 means none was written.
+                    written = struct.unpack_from("<I", body, 16)[0] if length >= 20 else 0
+                    crc_ok &= written in (0, zlib.crc32(frame + body[:16], crc))
+                    if not crc_ok:
+                        report.damaged.append(path)
                 break
             if opcode == Opcode.DATA_END:
                 in_summary = True  # the summary repeats schemas and channels: nothing new to read
+                written = struct.unpack_from("<I", body)[0] if length >= 4 else 0
+                crc_ok = written in (0, crc)
+                crc = 0
+                continue
+            crc = zlib.crc32(body, zlib.crc32(frame, crc))
             if in_summary:
                 continue
             try:
@@ -844,6 +890,16 @@ def _decode_flat(data: bytes, float_keys: Iterable[str]) -> dict[str, Any]:
 
 
 _EPISODE_FLOATS = [name for name, tp in EPISODE_FIELDS.items() if tp is float]
+
+
+@functools.lru_cache(maxsize=64)
+def _number_properties(schema: bytes) -> tuple[str, ...]:
+    """The top-level properties a JSON Schema types as numbers (what a writer leaves out when undefined)."""
+    try:
+        properties = orjson.loads(schema).get("properties", {})
+        return tuple(name for name, spec in properties.items() if spec.get("type") == "number")
+    except (orjson.JSONDecodeError, AttributeError):
+        return ()
 
 
 class _BatchAssembler:
@@ -909,7 +965,7 @@ def iter_log(source: str | os.PathLike[str] | Iterable[str | os.PathLike[str]], 
     report.files.extend(paths)
     batches = _BatchAssembler(report)
     for path in paths:
-        for _, channel, message in _scan(path, report):
+        for schema, channel, message in _scan(path, report):
             report.messages += 1
             kind = _KINDS.get(channel.topic)
             if kind is None or channel.message_encoding != MessageEncoding.JSON:
@@ -922,6 +978,8 @@ def iter_log(source: str | os.PathLike[str] | Iterable[str | os.PathLike[str]], 
                     key, index, row = _decode_transition_row(message.data)
                 else:
                     data = _decode_flat(message.data, _EPISODE_FLOATS if kind == "episode" else ())
+                    for name in _number_properties(schema.data if schema else b""):
+                        data.setdefault(name, math.nan)  # a number left out had no value
             except (*_PARSE_ERRORS, orjson.JSONDecodeError):
                 report.skipped_messages += 1
                 continue
@@ -962,7 +1020,7 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str], *, overwri
     tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
     try:
         with open(tmp, "wb") as stream:
-            writer = Writer(stream, compression=CompressionType.ZSTD)
+            writer = Writer(stream, compression=CompressionType.ZSTD, enable_data_crcs=True)
             writer.start(library=_LIBRARY)
             channel_ids: dict[int, int] = {}
             schema_ids: dict[int, int] = {}
@@ -993,34 +1051,47 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str], *, overwri
 class _FileInfo:
     path: Path
     size: int
-    finalized: bool
-    unreadable: int
+    state: str
     counts: dict[str, int]
     start: int | None
     end: int | None
 
 
-def _file_info(path: Path) -> _FileInfo:
-    """Counts and time range of one file: from its summary if it is finalized, else from a scan."""
+def _being_written(path: Path) -> bool:
+    """Whether a live recorder holds the file's lock (a writer that died holds none)."""
+    if fcntl is None:
+        return False
     with open(path, "rb") as f:
-        size = os.fstat(f.fileno()).st_size
-        _read_magic(f, path)
-        summary = _read_summary(f, size)
-    if summary is not None and summary.statistics is not None:
-        stats = summary.statistics
-        counts = {summary.channels[cid].topic: n for cid, n in stats.channel_message_counts.items()
-                  if cid in summary.channels}
-        if not stats.message_count:
-            return _FileInfo(path, size, True, 0, counts, None, None)
-        return _FileInfo(path, size, True, 0, counts, stats.message_start_time, stats.message_end_time)
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+    return False
+
+
+def _file_info(path: Path) -> _FileInfo:
+    """What a full read of one file finds (every chunk and the CRCs checked; the summary is not trusted):
+    counts and time range of the readable messages, and the file's state in words."""
     report = ReadReport(files=[path])
-    counts = {}
+    counts: dict[str, int] = {}
     start = end = None
     for _, channel, message in _scan(path, report):
         counts[channel.topic] = counts.get(channel.topic, 0) + 1
         start = message.log_time if start is None else min(start, message.log_time)
         end = message.log_time if end is None else max(end, message.log_time)
-    return _FileInfo(path, size, path in report.finalized, report.bytes_unreadable, counts, start, end)
+    lost = report.bytes_unreadable
+    if path in report.finalized and not (report.damaged or lost):
+        state = "finalized"
+    elif path in report.finalized:
+        state = (f"finalized but DAMAGED ({_human_bytes(lost)} unreadable, {report.corrupt_records} corrupt "
+                 f"records{', CRC mismatch' if report.damaged else ''}): recover it to keep what is readable")
+    elif _being_written(path):
+        state = "being written (a running recorder holds it; it reads up to its last flushed chunk)"
+    else:
+        state = "NOT finalized: its writer stopped without closing it (a crash?); recover it"
+        if lost:
+            state += f", {_human_bytes(lost)} unreadable"
+    return _FileInfo(path, report.bytes_total, state, counts, start, end)
 
 
 def _human_bytes(n: int) -> str:
@@ -1049,10 +1120,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
             failed = True
             continue
         infos.append(info)
-        state = "finalized" if info.finalized else "NOT finalized (recover it)"
-        if info.unreadable:
-            state += f", {_human_bytes(info.unreadable)} unreadable"
-        print(f"{info.path}  {_human_bytes(info.size)}  {state}")
+        print(f"{info.path}  {_human_bytes(info.size)}  {info.state}")
     totals: dict[str, int] = {}
     for info in infos:
         for topic, n in info.counts.items():
@@ -1082,7 +1150,7 @@ def main(argv: list[str] | None = None) -> int:
                                      "MCAP logs.")
     commands = parser.add_subparsers(dest="command", required=True)
     info = commands.add_parser("info", help="files, per-channel message counts and time range")
-    info.add_argument("paths", nargs="+", help="MCAP files or run directories")
+    info.add_argument("paths", nargs="+", help="MCAP files, directories of them or learner run directories")
     info.set_defaults(run=_cmd_info)
     rec = commands.add_parser("recover", help="rewrite a crashed (truncated) file as a clean, finalized one")
     rec.add_argument("src", help="the damaged MCAP file")
@@ -1091,7 +1159,12 @@ def main(argv: list[str] | None = None) -> int:
     rec.set_defaults(run=_cmd_recover)
     args = parser.parse_args(argv)
     try:
-        return args.run(args)
+        status = args.run(args)
+        sys.stdout.flush()  # here, so a closed pipe is caught below rather than at interpreter exit
+        return status
+    except BrokenPipeError:  # `... | head` stopped reading: end quietly, like other command-line tools
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so the exit-time flush fails silently
+        return 1
     except (LogError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -118,36 +118,41 @@ def test_round_trip_is_exact_and_in_order(tmp_path: Path) -> None:
 
 
 def test_file_is_indexed_json_with_schemas_foxglove_parses(tmp_path: Path) -> None:
-    jsonschema = pytest.importorskip("jsonschema")
     rng = np.random.default_rng(1)
     with mlog.McapRecorder(tmp_path) as recorder:
         recorder.write_transitions(make_batch(rng, size=2))
         recorder.write_episode(make_episode(1, success=True))
         recorder.write_episode(make_episode(2, success=False))
-        recorder.write_stats({"updates": 1, "loss": 0.25})
+        recorder.write_stats({"updates": 1, "loss": 0.25, "mean_q": float("nan")})
     with open(tmp_path / "log-0000.mcap", "rb") as f:
-        reader = make_reader(f)
-        summary = reader.get_summary()
+        summary = make_reader(f).get_summary()
         assert summary is not None and summary.chunk_indexes
         assert all(c.compression == "zstd" for c in summary.chunk_indexes)
-        topics = {c.topic: c for c in summary.channels.values()}
-        assert set(topics) == {"/transitions", "/episodes", "/stats"}
-        validators = {}
-        for topic, channel in topics.items():
-            assert channel.message_encoding == "json"
-            schema_record = summary.schemas[channel.schema_id]
-            assert schema_record.encoding == "jsonschema"
-            schema = json.loads(schema_record.data)
-            jsonschema.Draft202012Validator.check_schema(schema)
-            assert_foxglove_parses(schema)
-            validators[topic] = jsonschema.Draft202012Validator(schema)
-        for _, channel, message in reader.iter_messages():
-            value = json.loads(message.data)  # standard JSON: no NaN tokens
-            if channel.topic == "/episodes" and not value["success"]:
-                assert value["time_to_goal"] is None  # NaN is written as null, outside the schema's letter
-                continue
-            errors = list(validators[channel.topic].iter_errors(value))
-            assert not errors, errors[0].message
+        assert {c.topic for c in summary.channels.values()} == {"/transitions", "/episodes", "/stats"}
+    assert assert_log_follows_its_schemas(tmp_path) == {"/transitions": 2, "/episodes": 2, "/stats": 1}
+
+
+def assert_log_follows_its_schemas(source: Path) -> dict[str, int]:
+    """Every message of every file of a log validates against its channel's own JSON Schema, and every
+    schema is one Foxglove parses; returns the message count per topic."""
+    import jsonschema
+
+    counts: dict[str, int] = {}
+    for path in mlog.log_files(source):
+        with open(path, "rb") as f:
+            validators: dict[int, Any] = {}
+            for schema, channel, message in make_reader(f).iter_messages():
+                assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
+                if schema.id not in validators:
+                    document = json.loads(schema.data)
+                    jsonschema.Draft202012Validator.check_schema(document)
+                    assert_foxglove_parses(document)
+                    validators[schema.id] = jsonschema.Draft202012Validator(document)
+                value = json.loads(message.data)  # standard JSON: no NaN tokens
+                error = next(validators[schema.id].iter_errors(value), None)
+                assert error is None, f"{path} {channel.topic} #{message.sequence}: {error.message}"
+                counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    return counts
 
 
 def assert_foxglove_parses(schema: dict[str, Any], where: str = "$") -> None:
@@ -240,6 +245,7 @@ def test_bad_batches_raise_clear_errors_and_write_nothing(tmp_path: Path, change
     ({**make_episode(1, True), "episode": 1.5}, "'episode'"),
     ({**make_episode(1, True), "extra": [1, 2]}, "extra keys must be scalars"),
     ({**make_episode(1, True), "map_seed": 2**70}, "cannot be written as JSON"),
+    ({**make_episode(1, True), "exposure": float("inf")}, "'exposure': must be finite"),
 ])
 def test_bad_episodes_raise_clear_errors(tmp_path: Path, summary: dict[str, Any], message: str) -> None:
     with mlog.McapRecorder(tmp_path) as recorder:
@@ -434,6 +440,61 @@ def test_cli_info_recover_and_clear_errors(tmp_path: Path, capsys: pytest.Captur
         next(mlog.iter_log(tmp_path / "run"))
 
 
+def info_states(*paths: Path, capsys: pytest.CaptureFixture[str]) -> list[str]:
+    """The state `info` prints for each file, or its error line."""
+    mlog.main(["info", *map(str, paths)])
+    out, err = capsys.readouterr()
+    return [line.split("  ", 2)[2] for line in out.splitlines() if ".mcap  " in line] + err.splitlines()
+
+
+def test_info_reads_a_learner_run_directory(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    write_flushed_batches(tmp_path / "run" / "log", 2, np.random.default_rng(13))  # where the learner writes
+    assert info_states(tmp_path / "run", capsys=capsys) == ["finalized"]
+    assert len(list(mlog.iter_log(tmp_path / "run"))) == 2
+
+
+def test_info_checks_what_it_reads_so_a_changed_byte_is_never_finalized(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with mlog.McapRecorder(tmp_path / "run") as recorder:  # small messages, so a small file: flip it all
+        for i in range(3):
+            recorder.write_episode(make_episode(i, success=i > 0))
+            recorder.flush()
+    data = (tmp_path / "run" / "log-0000.mcap").read_bytes()
+    assert info_states(tmp_path / "run", capsys=capsys) == ["finalized"]
+    # Every region: header, chunks, message indexes, DataEnd, summary, footer, closing magic.
+    for at in range(0, len(data), 3):
+        path = tmp_path / f"flip-{at}.mcap"
+        path.write_bytes(data[:at] + bytes([data[at] ^ 0x10]) + data[at + 1:])
+        (state,) = info_states(path, capsys=capsys)
+        assert state != "finalized", at
+        path.unlink()
+
+
+def test_info_tells_a_log_being_written_from_a_crashed_one(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with mlog.McapRecorder(tmp_path / "run") as recorder:
+        recorder.write_transitions(make_batch(np.random.default_rng(15)))
+        recorder.flush()
+        (state,) = info_states(tmp_path / "run", capsys=capsys)
+        assert state.startswith("being written") and "recover" not in state
+        data = recorder.paths[0].read_bytes()
+    (tmp_path / "crashed.mcap").write_bytes(data)  # what a killed writer leaves: no lock, no footer
+    (state,) = info_states(tmp_path / "crashed.mcap", capsys=capsys)
+    assert state.startswith("NOT finalized: its writer stopped") and "recover it" in state
+
+
+def test_info_into_a_closed_pipe_ends_quietly(tmp_path: Path) -> None:
+    """`python -m learner.log info RUN | head`: the reader goes away before the output is written."""
+    write_flushed_batches(tmp_path / "run", 2, np.random.default_rng(16))
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        done = subprocess.run([sys.executable, "-m", "learner.log", "info", str(tmp_path / "run")],
+                              stdout=write_end, stderr=subprocess.PIPE, text=True, cwd=REPO, timeout=60)
+    finally:
+        os.close(write_end)
+    assert done.returncode == 1 and done.stderr == ""
+
+
 def run_module(*args: str) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     return subprocess.run([sys.executable, "-m", "learner.log", *args], capture_output=True, text=True,
@@ -528,7 +589,8 @@ def test_sigterm_handler_that_closes_finalizes_the_log(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_sigkill_leaves_a_log_readable_to_its_last_chunk_and_recoverable(tmp_path: Path) -> None:
+def test_sigkill_leaves_a_log_readable_to_its_last_chunk_and_recoverable(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     child = start_writer(tmp_path, "flush-each")
     try:
         assert child.stdout is not None
@@ -544,6 +606,8 @@ def test_sigkill_leaves_a_log_readable_to_its_last_chunk_and_recoverable(tmp_pat
     got = list(mlog.iter_log(src, report=report))
     assert seqs(got) == list(range(len(got))) and len(got) >= flushed
     assert report.unfinalized == [src]
+    assert mlog.main(["info", str(src)]) == 0  # the killed writer's lock is gone with it
+    assert "NOT finalized: its writer stopped" in capsys.readouterr().out
 
     dst = tmp_path / "recovered.mcap"
     mlog.recover(src, dst)

@@ -22,6 +22,7 @@ from learner.__main__ import main as learner_main
 from learner.__main__ import run
 from learner.learner import Learner
 from learner.log import iter_log
+from tests.test_log import assert_log_follows_its_schemas
 
 FAST_WORLD = WorldConfig(max_steps=200)
 
@@ -103,8 +104,11 @@ def test_serial_run_writes_checkpoint_log_metrics_and_resumes(tmp_path):
     run_dir = tmp_path / "run"
     for name in ("checkpoint.pt", "metrics.csv", "run-learner.json", "learning_curve.png"):
         assert (run_dir / name).exists(), name
-    kinds = [rec.kind for rec in iter_log(run_dir / "log")]
+    records = list(iter_log(run_dir))
+    kinds = [rec.kind for rec in records]
     assert kinds.count("transitions") > 0 and "episode" in kinds
+    assert any(not r.data["success"] for r in records if r.kind == "episode")  # time_to_goal has no value
+    assert assert_log_follows_its_schemas(run_dir / "log")["/episodes"] == kinds.count("episode")
     model = load_dtqn(run_dir / "checkpoint.pt")
     assert model.cfg == cfg.model
 
