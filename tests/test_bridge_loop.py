@@ -46,7 +46,7 @@ from common.model import DTQN, model_to_dict, select_subgoal
 from common.wire import WireError
 from common.zenoh_session import free_tcp_endpoint, open_session
 
-DEADLINE = 20.0  # bounds a hang only; nothing here asserts speed
+DEADLINE = 60.0  # bounds a hang only (a loaded 2-core machine is slow); nothing here asserts speed
 
 
 def wait_until(condition: Callable[[], bool], what: str, timeout: float = DEADLINE) -> None:
@@ -330,14 +330,32 @@ def test_bridge_drops_and_counts_bad_enemies_messages_over_zenoh(sessions) -> No
         bridge.close()
 
 
-def test_enemies_are_forgotten_after_their_timeout(sessions) -> None:
+class SteppedClock:
+    """The bridge module's `time`, with a monotonic clock the test moves, so ages are exact on any machine."""
+
+    def __init__(self) -> None:
+        self.now = 1_000.0
+
+    def monotonic(self) -> float:
+        return self.now
+
+    def __getattr__(self, name: str):
+        return getattr(time, name)
+
+
+def test_enemies_are_forgotten_after_their_timeout(sessions, monkeypatch) -> None:
+    import actors.bridge.loop as loop
+
+    clock = SteppedClock()
+    monkeypatch.setattr(loop, "time", clock)
     robot_session, bridge_session = sessions
-    bridge = Bridge(goal_bridge(enemies_timeout=0.05), bridge_session)
+    bridge = Bridge(goal_bridge(enemies_timeout=0.5), bridge_session)
     try:
         bridge._inputs["enemies"].put(enemies_payload(GUARD))
+        clock.now += 0.5  # as old as the timeout allows
         bridge.step()
         assert bridge.enemies is not None
-        time.sleep(0.1)
+        clock.now += 0.01
         bridge.step()
         assert bridge.enemies is None and bridge.stats["enemies_expired"] == 1
     finally:

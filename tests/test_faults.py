@@ -343,10 +343,14 @@ def test_a_frozen_actor_does_not_hold_up_the_weights_broadcast(tmp_path: Path, p
         finally:
             processes.signal("frozen", signal.SIGCONT)
         events: list[tuple[str, bool]] = []
-        deadline = time.monotonic() + 3.0  # a link closed under the broadcast shows as a leave within this
-        while time.monotonic() < deadline:
-            events += learner.link.actor_events()
-            time.sleep(0.05)
+
+        def published_again() -> bool:
+            events.extend(learner.link.actor_events())
+            return any(key.endswith("/frozen-0") for key, _ in learner.link.take_transitions(512))
+
+        # A link cut under the broadcast shows as a leave before the thawed actor can deliver anything again
+        # (it would have to reconnect first), so its next transitions end the watch, however slow the machine.
+        wait_until(published_again, "the thawed actor's transitions", processes=processes)
         assert ("frozen-0", False) not in events, "the learner cut the frozen actor off instead of moving on"
 
 
@@ -369,7 +373,7 @@ def test_actor_children_exit_when_their_launcher_is_killed(tmp_path: Path, proce
         assert len(children) == 1
         processes.signal("launcher", signal.SIGKILL)
         wait_until(lambda: not Path(f"/proc/{children[0]}").exists() and "family-1" not in alive,
-                   "the child actor to exit", step=track, timeout=8.0)
+                   "the child actor to exit", step=track)
     finally:
         link.close()
         session.close()
@@ -388,7 +392,7 @@ def test_spawned_actors_exit_when_their_learner_is_killed(tmp_path: Path, proces
     (actor,) = spawned()
     processes.orphans.append(actor)
     processes.signal("learner", signal.SIGKILL)
-    wait_until(lambda: not Path(f"/proc/{actor}").exists(), "the spawned actor to exit", timeout=8.0)
+    wait_until(lambda: not Path(f"/proc/{actor}").exists(), "the spawned actor to exit")
 
 
 def cmdline(pid: int) -> bytes:
@@ -474,7 +478,7 @@ def send_and_wait_refused(actor: Actor, learner: Learner, payload: bytes) -> Non
     refused = actor.client.refused
     learner.link.put_weights(payload)
     wait_until(lambda: actor.client.refused > refused or actor.client.version != 1, "the payload to be judged",
-               step=lambda: actor.client.poll(), timeout=30.0)
+               step=lambda: actor.client.poll())
 
 
 def keeps_acting_with_v1(actor: Actor) -> None:

@@ -70,7 +70,7 @@ def test_actor_and_learner_exchange_transitions_and_weights_over_zenoh(tmp_path)
         actor_link.close()
         actor_session.close()
         # The learner sees the actor leave once its liveliness token goes away.
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + 60  # bounds a hang only
         while time.monotonic() < deadline and "e2e-0" in learner.alive:
             learner.ingest()
             time.sleep(0.05)

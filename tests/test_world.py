@@ -12,7 +12,7 @@ from shapely.geometry import Point, Polygon
 from actors.policies.pf_fov import PotentialFieldPolicy
 from actors.world import World, WorldMap, generate_map
 from common.config import WorldConfig
-from common.geometry import points_in, seen_by
+from common.geometry import EnemyState, points_in, seen_by, visibility_polygons
 from tests.test_geometry import reference_seen
 
 SQUARE = np.array([[2.0, -1.0], [3.0, -1.0], [3.0, 1.0], [2.0, 1.0]])
@@ -213,19 +213,27 @@ def test_exposure_every_step_matches_brute_force():
     assert seen_steps > 0
 
 
-def test_visibility_cached_per_step():
+def test_what_the_world_reports_about_enemies_is_their_state_now():
+    """Candidates, features and the controller read the enemies, their visibility polygons and the union
+    through the world: after every step each must match a fresh computation from the enemies' poses now
+    (a stale one would mask candidates and steer by FoVs that have moved on)."""
     world = World(WorldConfig(), 5, 1)
-    polys, union = world.visibility()
-    assert len(polys) == world.enemies.count
-    assert world.visibility()[1] is union and world.visibility_polygons() is polys
-    pts = np.random.default_rng(0).uniform(-5, 15, (200, 2))
-    assert np.array_equal(points_in(union, pts), points_in(polys, pts))
-    world.step(np.zeros(2))
-    assert world.visibility_polygons() is not polys
-    # The enemy snapshot is shared within a step and consistent with the arrays.
-    assert world.enemies is world.enemies
-    np.testing.assert_array_equal(world.enemies.pos, world.enemy_pos)
-    assert np.array_equal(seen_by(world.position, world.enemies, world.obstacle_edges)[0].nonzero()[0], world.seeing)
+    cfg = world.cfg
+    pts = np.random.default_rng(0).uniform(-5, 15, (400, 2))
+    inside_before = None
+    changed = 0
+    for _ in range(8):
+        polys, union = world.visibility()
+        now = EnemyState(world.enemy_pos.copy(), world.enemy_heading.copy(), world.enemy_aperture, cfg.fov_range,
+                         cfg.ring_range)
+        inside = points_in(visibility_polygons(now, world.ray_edges, cfg.n_rays), pts)
+        assert np.array_equal(points_in(polys, pts), inside) and np.array_equal(points_in(union, pts), inside)
+        np.testing.assert_array_equal(world.enemies.pos, now.pos)
+        assert np.array_equal(seen_by(world.position, world.enemies, world.obstacle_edges)[0].nonzero()[0], world.seeing)
+        changed += inside_before is not None and not np.array_equal(inside, inside_before)
+        inside_before = inside
+        world.step(np.zeros(2))
+    assert changed > 0  # the FoVs did move, so a stale answer would have shown
 
 
 # -- determinism ----------------------------------------------------------------------------------------
