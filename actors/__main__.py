@@ -33,8 +33,8 @@ def run_local(cfg: ActorConfig) -> list[dict[str, float]]:
     start = time.perf_counter()
     for i in range(cfg.episodes):
         map_seed = cfg.map_seed_start + i
-        render = cfg.render if (cfg.render and i == 0) else None
-        m = run_episode(policy, subgoal, cfg.env, map_seed, cfg.episode_seed, render)
+        render, video = (cfg.render or None, cfg.render_video or None) if i == 0 else (None, None)
+        m = run_episode(policy, subgoal, cfg.env, map_seed, cfg.episode_seed, render, video)
         results.append(m)
         elapsed = time.perf_counter() - start
         eta = elapsed / (i + 1) * (cfg.episodes - i - 1)
@@ -45,8 +45,9 @@ def run_local(cfg: ActorConfig) -> list[dict[str, float]]:
             flush=True,
         )
     print(summary_line(cfg.policy, results))
-    if cfg.render:
-        print(f"rendered the first episode to {cfg.render}")
+    for what, path in (("rendered", cfg.render), ("animated", cfg.render_video)):
+        if path:
+            print(f"{what} the first episode to {path}")
     return results
 
 

@@ -19,8 +19,13 @@ def run_episode(
     map_seed: int,
     episode_seed: int,
     render: str | Path | None = None,
+    video: str | Path | None = None,
 ) -> dict[str, float]:
-    """One episode of `policy` (a LowLevelPolicy, or a SubgoalPolicy when `subgoal`); optionally a PNG."""
+    """One episode of `policy` (a LowLevelPolicy, or a SubgoalPolicy when `subgoal`); optionally a PNG
+    (`render`) and an animated GIF (`video`) of it."""
+    if video:
+        from actors.render import Decision, render_gif
+    decisions = []
     if subgoal:
         k = getattr(policy, "history", env_cfg.candidates.history)
         if k != env_cfg.candidates.history:  # e.g. a k = 1 checkpoint: histories of the network's length
@@ -30,8 +35,11 @@ def run_episode(
         policy.reset()
         done = False
         while not done:
+            t, cands = env.world.t, env.cands
             obs, _, terminated, truncated, info = env.step(policy.select(obs, info))
             done = terminated or truncated
+            if video:
+                decisions.append(Decision(t, cands, env.prev_action))
         world, subgoals, cands, metrics = env.world, env.subgoals, env.cands, info["episode_metrics"]
     else:
         world = World(env_cfg.world, map_seed, episode_seed)
@@ -41,4 +49,6 @@ def run_episode(
         from actors.render import render_png
 
         render_png(world, render, subgoals, cands)
+    if video:
+        render_gif(world, video, decisions)
     return metrics

@@ -128,6 +128,9 @@ class World:
         self.seeing = self.seen_now()
         """Indices of the enemies that saw the agent after the last step."""
         self.exposed_trace = [len(self.seeing) > 0]
+        self.enemy_trace = [(self.enemy_pos, self.enemy_heading)]
+        """Enemy (positions (M, 2), headings (M,)) after each step, the spawn first (for renders). References,
+        not copies: both arrays are replaced, never changed in place, when the enemies move."""
         self._contact = False
 
     # -- construction ---------------------------------------------------------------------------
@@ -292,6 +295,7 @@ class World:
         self.min_clearance = min(self.min_clearance, self.clearance())
         self.trajectory.append(np.array(self._xy))
         self.exposed_trace.append(seen)
+        self.enemy_trace.append((self.enemy_pos, self.enemy_heading))
         gx, gy = self.cfg.goal
         reached = math.hypot(ax - gx, ay - gy) <= cfg.goal_radius
         self.success |= reached

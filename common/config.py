@@ -274,6 +274,9 @@ class ActorConfig:
     """Local run: episode seed (enemy spawns and motion)."""
     render: str = ""
     """Local run: write a PNG of the first episode here."""
+    render_video: str = ""
+    """Local run: write an animated GIF of the first episode here (enemies with their FoVs over time, the
+    agent, and for subgoal methods the candidates and chosen subgoals)."""
     num: int = 1
     """Training: actor processes to run."""
     actor_id: str = ""

@@ -222,7 +222,9 @@ def test_what_the_world_reports_about_enemies_is_their_state_now():
     pts = np.random.default_rng(0).uniform(-5, 15, (400, 2))
     inside_before = None
     changed = 0
+    poses = []
     for _ in range(8):
+        poses.append((world.enemy_pos.copy(), world.enemy_heading.copy()))
         polys, union = world.visibility()
         now = EnemyState(world.enemy_pos.copy(), world.enemy_heading.copy(), world.enemy_aperture, cfg.fov_range,
                          cfg.ring_range)
@@ -234,6 +236,11 @@ def test_what_the_world_reports_about_enemies_is_their_state_now():
         inside_before = inside
         world.step(np.zeros(2))
     assert changed > 0  # the FoVs did move, so a stale answer would have shown
+    # The trace renders draw from holds each step's poses as they were.
+    for (pos, heading), (traced_pos, traced_heading) in zip(poses, world.enemy_trace, strict=False):
+        np.testing.assert_array_equal(traced_pos, pos)
+        np.testing.assert_array_equal(traced_heading, heading)
+    assert len(world.enemy_trace) == world.t + 1
 
 
 # -- determinism ----------------------------------------------------------------------------------------
