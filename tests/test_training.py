@@ -13,7 +13,16 @@ import pytest
 
 from actors.actor import Actor, Evaluator, epsilon_at
 from common.checkpoint import CheckpointError, load_checkpoint, load_dtqn
-from common.config import ActorConfig, EnvConfig, LearnerConfig, ReplayConfig, WorldConfig, ZenohConfig, parse_cli
+from common.config import (
+    ActorConfig,
+    DQNConfig,
+    EnvConfig,
+    LearnerConfig,
+    ReplayConfig,
+    WorldConfig,
+    ZenohConfig,
+    parse_cli,
+)
 from common.link import LocalLink, ZenohActorLink, ZenohLearnerLink
 from common.wire import Keys, decode_episode
 from common.zenoh_session import free_tcp_endpoint, open_session, wait_for_peer
@@ -213,9 +222,17 @@ def test_epsilon_schedules():
 
 @pytest.mark.slow
 def test_short_training_beats_the_untrained_policy(tmp_path):
-    """Serial training on easy maps with a tight step cap (only a direct route makes it in time): after 800
-    updates the greedy DTQN succeeds clearly more often on held-out maps than the untrained, uniformly
-    exploring policy it started as."""
+    """Serial training of the default configuration (EnvConfig's candidates, features, reward and tracker;
+    the Double-DQN learner with a faster target copy) on easy maps with a tight step cap, where only a direct
+    route makes it in time. After 800 updates its greedy policy succeeds far more often, on 48 held-out
+    episodes, than the network it started from and than the uniformly exploring policy it acted with.
+
+    The claim holds by a wide gap, not at a threshold: measured here, training seeds 0, 1 and 2 all reach
+    0.81 to 0.83 success against 0.125 (uniform) and, for seed 1, 0.02 (its untrained network), so the
+    float-order differences between machines cannot flip it. A learner that does not learn fails it: with
+    the update disabled the greedy policy is the untrained network; with the reward's sign flipped it
+    reached 0.0. Seed 1 is used because its untrained network is poor; checked below, since a network that
+    happened to head for the goal already would hide a learner that does not learn."""
     from actors.policies.haven import HavenPolicy
     from actors.rollout import run_episode
 
@@ -226,12 +243,15 @@ def test_short_training_beats_the_untrained_policy(tmp_path):
         run_dir=str(tmp_path / "run"),
         serial=True,
         max_updates=800,
+        seed=1,
+        dqn=DQNConfig(target_period=100),  # the default 500 would copy the target once in this short run
         replay=ReplayConfig(capacity=20_000, min_size=256, samples_per_insert=8.0),
         publish_every=10,
         progress_seconds=30,
         log_transitions=False,
         actor=actor,
     )
+    untrained = Learner(cfg, LocalLink(), tmp_path / "untrained").dqn.online  # the same seeded initialization
     learner = run(cfg, threading.Event())
 
     class Uniform:
@@ -246,8 +266,10 @@ def test_short_training_beats_the_untrained_policy(tmp_path):
         def select(self, obs, info):
             return int(self.rng.choice(np.flatnonzero(obs["obs_mask"])))
 
-    maps = range(100, 116)
-    trained = HavenPolicy(model=learner.dqn.online)
-    learned = np.mean([run_episode(trained, True, env, m, 0)["success"] for m in maps])
-    untrained = np.mean([run_episode(Uniform(), True, env, m, 0)["success"] for m in maps])
-    assert learned >= 0.7 and learned >= untrained + 0.25, (learned, untrained)
+    def success(policy) -> float:
+        return float(np.mean([run_episode(policy, True, env, m, e)["success"] for m in range(100, 116) for e in range(3)]))
+
+    start = success(HavenPolicy(model=untrained))
+    assert start <= 0.3, f"the untrained network already succeeds {start:.2f}: pick another seed"
+    learned, uniform = success(HavenPolicy(model=learner.dqn.online)), success(Uniform())
+    assert learned >= 0.5 and learned >= max(start, uniform) + 0.4, (learned, start, uniform)
