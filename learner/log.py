@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import argparse
 import atexit
+import contextlib
 import dataclasses
 import datetime
 import functools
@@ -381,7 +382,8 @@ class _LogFile:
         self.path = path
         self._stream = open(path, "xb")  # never clobber an existing log
         if fcntl is not None:  # released when the file is closed or the process dies: see _being_written
-            fcntl.flock(self._stream.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            with contextlib.suppress(OSError):  # a file system without locks: info just cannot tell
+                fcntl.flock(self._stream.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         # The Writer would close chunks by size in mid-batch; a limit it never reaches leaves that to flush().
         self._writer = Writer(self._stream, chunk_size=1 << 62, compression=CompressionType.ZSTD,
                               enable_data_crcs=True)
@@ -1066,6 +1068,8 @@ def _being_written(path: Path) -> bool:
             fcntl.flock(f.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
         except BlockingIOError:
             return True
+        except OSError:  # no locks on this file system
+            return False
     return False
 
 
