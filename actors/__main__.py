@@ -40,8 +40,8 @@ def run_local(cfg: ActorConfig) -> int:
     try:
         for i in range(cfg.episodes):
             map_seed = cfg.map_seed_start + i
-            render = cfg.render if (cfg.render and i == 0) else None
-            m = run_episode(policy, subgoal, cfg.env, map_seed, cfg.episode_seed, render)
+            render, video = (cfg.render or None, cfg.render_video or None) if i == 0 else (None, None)
+            m = run_episode(policy, subgoal, cfg.env, map_seed, cfg.episode_seed, render, video)
             results.append(m)
             elapsed = time.perf_counter() - start
             eta = elapsed / (i + 1) * (cfg.episodes - i - 1)
@@ -57,8 +57,9 @@ def run_local(cfg: ActorConfig) -> int:
             print(summary_line(cfg.policy, results))
         return INTERRUPTED_EXIT
     print(summary_line(cfg.policy, results))
-    if cfg.render:
-        print(f"rendered the first episode to {cfg.render}")
+    for what, path in (("rendered", cfg.render), ("animated", cfg.render_video)):
+        if path:
+            print(f"{what} the first episode to {path}")
     return 0
 
 

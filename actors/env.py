@@ -283,5 +283,3 @@ class Hold:
     terminated: bool
     truncated: bool
 
-
-gym.register(id="HavenNav-v0", entry_point="actors.env:HavenNavEnv")

@@ -30,8 +30,13 @@ def run_episode(
     map_seed: int,
     episode_seed: int,
     render: str | Path | None = None,
+    video: str | Path | None = None,
 ) -> dict[str, float]:
-    """One episode of `policy` (a LowLevelPolicy, or a SubgoalPolicy when `subgoal`); optionally a PNG."""
+    """One episode of `policy` (a LowLevelPolicy, or a SubgoalPolicy when `subgoal`); optionally a PNG
+    (`render`) and an animated GIF (`video`) of it."""
+    if video:
+        from actors.render import Decision, render_gif
+    decisions = []
     if subgoal:
         env = HavenNavEnv(policy_env(policy, env_cfg), tracker=getattr(policy, "tracker", None))
         obs, info = env.reset(options={"map_seed": map_seed, "episode_seed": episode_seed})
@@ -40,8 +45,12 @@ def run_episode(
         policy.reset()
         done = False
         while not done:
-            obs, _, terminated, truncated, info = env.step(policy.select(obs, info))
+            t, cands = env.world.t, env.cands
+            action = policy.select(obs, info)
+            obs, _, terminated, truncated, info = env.step(action)
             done = terminated or truncated
+            if video:
+                decisions.append(Decision(t, cands, 0 if info["invalid_action"] else int(action)))
         world, subgoals, cands, metrics = env.world, env.subgoals, env.cands, info["episode_metrics"]
     else:
         world = World(env_cfg.world, map_seed, episode_seed)
@@ -51,4 +60,6 @@ def run_episode(
         from actors.render import render_png
 
         render_png(world, render, subgoals, cands)
+    if video:
+        render_gif(world, video, decisions)
     return metrics
