@@ -35,11 +35,14 @@ from typing import Any
 import numpy as np
 
 from actors.policies import LOW_LEVEL, METHODS, SUBGOAL, is_subgoal_policy, make_policy
+from actors.policies.oracle import USES_SIMULATOR
 from actors.rollout import policy_env, run_episode
 from common.config import ConfigError, EnvConfig, parse_cli, to_dict
 from common.runinfo import atomic_write_text, git_revision, write_run_record
 
 REPO = Path(__file__).resolve().parents[1]
+ORACLE = "oracle"
+"""The reference method whose exposure every method's regret is measured against."""
 FULL_MAPS = (0, 100)
 FULL_EPISODES = 50
 REDUCED_MAPS = (0, 10)
@@ -489,11 +492,14 @@ def build_methods(cfg: EvalConfig) -> tuple[list[MethodSpec], dict[str, Any], li
                 raise ConfigError(f"cannot build method {name!r}: {type(exc).__name__}: {exc}") from None
             skipped.append(f"{name} ({type(exc).__name__}: {exc})")
             continue
-        env = policy_env(policy, cfg.env) if is_subgoal_policy(name) else cfg.env
+        subgoal = is_subgoal_policy(name)
+        env = policy_env(policy, cfg.env) if subgoal else cfg.env
         described = {k: (f"{v} (sha256 {_file_sha256(v)})" if k == "checkpoint" else v) for k, v in kwargs.items()}
-        description = {"method": name, "kwargs": described, "env": to_dict(env)}
+        # What the results depend on: a low-level method sees only the world of the env config.
+        env_part = to_dict(env) if subgoal else {"world": to_dict(env.world)}
+        description = {"method": name, "kwargs": described, "env": env_part}
         fingerprint = hashlib.sha256(json.dumps(description, sort_keys=True, default=repr).encode()).hexdigest()
-        specs.append(MethodSpec(name, kwargs, is_subgoal_policy(name), env, fingerprint, description))
+        specs.append(MethodSpec(name, kwargs, subgoal, env, fingerprint, description))
         policies[name] = policy
     if not specs:
         raise ConfigError("no method to evaluate" + (f"; skipped: {'; '.join(skipped)}" if skipped else ""))
@@ -637,9 +643,11 @@ class EvalReport:
 
 
 def _differences(recorded: Any, now: Any, path: str = "") -> list[str]:
-    """The fields where two method descriptions differ, as 'path: recorded -> now' (dicts walked into)."""
+    """The fields where two method descriptions differ, as 'path: recorded -> now' (dicts walked into).
+    Only the fields of `now` count: a recorded field the method no longer depends on (the candidates of a
+    low-level method's env, say) is not part of its configuration."""
     if isinstance(recorded, dict) and isinstance(now, dict):
-        return [d for key in sorted(set(recorded) | set(now), key=str)
+        return [d for key in sorted(now, key=str)
                 for d in _differences(recorded.get(key), now.get(key), f"{path}.{key}" if path else str(key))]  # fmt: skip
     return [] if recorded == now else [f"{path or 'description'}: recorded {recorded!r}, now {now!r}"]
 
@@ -651,12 +659,14 @@ def _check_fingerprints(out: Path, specs: list[MethodSpec]) -> dict[str, Any]:
     revision = git_revision()
     for spec in specs:
         old = recorded.get(spec.name)
-        if old is not None and old.get("fingerprint") != spec.fingerprint:
+        changed = old is not None and _differences(
+            old.get("description"), json.loads(json.dumps(spec.description, default=repr))
+        )
+        if changed:
             if (out / f"episodes-{spec.name}.csv").exists():
-                changed = _differences(old.get("description"), json.loads(json.dumps(spec.description, default=repr)))
                 raise ConfigError(
                     f"{out}/episodes-{spec.name}.csv was produced with another configuration of {spec.name} "
-                    f"({'; '.join(changed) or 'the recorded fingerprint differs'}); use another --out or delete that file"
+                    f"({'; '.join(changed)}); use another --out or delete that file"
                 )
             for stale in (out / "gallery").glob(f"{spec.name}-map*.png"):
                 stale.unlink()
@@ -752,8 +762,34 @@ def _evaluate_locked(
     reference = load_reference(cfg.reference)
     if not reference:
         notes.append(f"no reference table at {cfg.reference}: the paper's numbers are not shown")
-    write_outputs(out, cfg, summaries, reference, notes, [s.name for s in specs])
+    kept = {spec.name: [r for r in loaded[spec.name].rows if (r["map_seed"], r["episode_seed"]) in unit_set] for spec in specs}
+    regrets = regret_to_oracle(kept, cfg.bootstrap_resamples, cfg.bootstrap_seed, cfg.confidence)
+    write_outputs(out, cfg, summaries, reference, notes, [s.name for s in specs], regrets)
     return EvalReport(summaries, ran, skipped, failed, loaded, wall, notes)
+
+
+def regret_to_oracle(
+    rows: dict[str, list[dict[str, Any]]], resamples: int, seed: int, confidence: float
+) -> dict[str, MetricSummary]:
+    """Each method's exposure minus the oracle's on the (map, episode) units both ran (SPEC section 8): the
+    mean paired difference with a map-resampling bootstrap interval. Empty without an oracle."""
+    if ORACLE not in rows:
+        return {}
+    bound = {(r["map_seed"], r["episode_seed"]): float(r["exposure"]) for r in rows[ORACLE]}
+    out = {}
+    for method, method_rows in rows.items():
+        paired = [(r["map_seed"], float(r["exposure"]) - bound[(r["map_seed"], r["episode_seed"])])
+                  for r in method_rows if method != ORACLE and (r["map_seed"], r["episode_seed"]) in bound]  # fmt: skip
+        if paired:
+            maps, diff = np.array([m for m, _ in paired]), np.array([d for _, d in paired])
+            lo, hi = cluster_bootstrap_interval(diff, maps, resamples, seed, confidence)
+            out[method] = MetricSummary(float(diff.mean()), lo, hi, len(diff))
+    return out
+
+
+def method_label(method: str) -> str:
+    """A method's name in tables: the oracle says it is no deployable method."""
+    return f"{method} ({USES_SIMULATOR})" if method == ORACLE else method
 
 
 def validate(cfg: EvalConfig) -> None:
@@ -816,6 +852,7 @@ def summary_markdown(
     reference: Reference,
     notes: Sequence[str],
     methods: Sequence[str],
+    regrets: dict[str, MetricSummary] | None = None,
 ) -> str:
     maps, eps = cfg.map_seeds(), cfg.episode_seeds()
     level = f"{cfg.confidence * 100:g} %"
@@ -832,7 +869,22 @@ def summary_markdown(
         "|---|---:|" + "---:|" * len(METRICS),
     ]
     for s in summaries:
-        lines.append(f"| {s.method} | {s.episodes} | " + " | ".join(_cell_ci(m, s.metrics[m.key]) for m in METRICS) + " |")
+        lines.append(
+            f"| {method_label(s.method)} | {s.episodes} | " + " | ".join(_cell_ci(m, s.metrics[m.key]) for m in METRICS) + " |"
+        )
+    if regrets:
+        lines += [
+            "",
+            "## Regret to the oracle",
+            "",
+            f"Exposure minus the oracle's ({USES_SIMULATOR}) on the same (map, episode) units, in s, with "
+            f"{level} map-bootstrap intervals (SPEC section 8).",
+            "",
+            "| method | units | regret (s) |",
+            "|---|---:|---:|",
+        ]
+        for method, r in regrets.items():
+            lines.append(f"| {method} | {r.n} | {r.mean:.2f} [{r.lo:.2f}, {r.hi:.2f}] |")
     paper_metrics = [m for m in METRICS if m.paper_column]
     side = [s for s in summaries if s.method in reference]
     if side:
@@ -924,7 +976,7 @@ def summary_latex(summaries: Sequence[MethodSummary], reference: Reference, conf
             ms = s.metrics[m.key]
             ci = f"{{\\scriptsize [{_fmt(m, ms.lo)}, {_fmt(m, ms.hi)}]}}"
             cells.append(f"{_fmt(m, ms.mean)} {ci}" if math.isfinite(ms.mean) else "--")
-        lines.append(" & ".join([_tex(s.method), str(s.episodes), *cells]) + " \\\\")
+        lines.append(" & ".join([_tex(method_label(s.method)), str(s.episodes), *cells]) + " \\\\")
     paper = [s.method for s in summaries if PAPER_SOURCE in reference.get(s.method, {})]
     if paper:
         lines.append("\\midrule")
@@ -952,7 +1004,7 @@ def plot_bars(summaries: Sequence[MethodSummary], reference: Reference, path: Pa
     ncols = 4
     nrows = math.ceil(len(METRICS) / ncols)
     fig, axes = plt.subplots(nrows, ncols, figsize=(4 * ncols, 3.2 * nrows), dpi=100, squeeze=False)
-    names = [s.method for s in summaries]
+    names = [method_label(s.method) for s in summaries]
     x = np.arange(len(names))
     for ax, m in zip(axes.flat, METRICS, strict=False):
         mean = np.array([s.metrics[m.key].mean for s in summaries]) * m.scale
@@ -991,7 +1043,7 @@ def plot_scatter(summaries: Sequence[MethodSummary], reference: Reference, path:
         sx, sy = s.metrics["exposure"], s.metrics["success"]
         xerr = np.nan_to_num([[sx.mean - sx.lo], [sx.hi - sx.mean]]).clip(min=0)
         yerr = np.nan_to_num([[sy.mean - sy.lo], [sy.hi - sy.mean]]).clip(min=0)
-        ax.errorbar(sx.mean, sy.mean, xerr=xerr, yerr=yerr, fmt="o", color=c, capsize=3, label=s.method)
+        ax.errorbar(sx.mean, sy.mean, xerr=xerr, yerr=yerr, fmt="o", color=c, capsize=3, label=method_label(s.method))
         paper = reference.get(s.method, {}).get(PAPER_SOURCE)
         if paper:
             ax.scatter(paper["exposure"], paper["success"], marker="D", facecolors="none", edgecolors=c)
@@ -1014,10 +1066,11 @@ def write_outputs(
     reference: Reference,
     notes: Sequence[str],
     methods: Sequence[str],
+    regrets: dict[str, MetricSummary] | None = None,
 ) -> None:
     """summary.csv, summary.md, summary.tex, bars.png and scatter.png in `out`."""
     atomic_write_text(out / "summary.csv", summary_csv(summaries))
-    atomic_write_text(out / "summary.md", summary_markdown(cfg, summaries, reference, notes, methods))
+    atomic_write_text(out / "summary.md", summary_markdown(cfg, summaries, reference, notes, methods, regrets or {}))
     atomic_write_text(out / "summary.tex", summary_latex(summaries, reference, cfg.confidence))
     if summaries:
         plot_bars(summaries, reference, out / "bars.png")

@@ -180,11 +180,7 @@ class HeadingNavEnv(gym.Env):
         render_mode: str | None = None,
     ):
         self.config = config or EnvConfig()
-        cc = self.config.candidates
-        if cc.max_candidates != N_ACTIONS:
-            raise ValueError(
-                f"the heading env has {N_ACTIONS} actions; candidates.max_candidates is {cc.max_candidates}"
-            )
+        cc = self.config.candidates  # only k and the history mode: the actions are the env's own N_ACTIONS
         if hold_steps < 1 or lookahead <= 0 or ray_range <= 0:
             raise ValueError(
                 f"need hold_steps >= 1, lookahead > 0, ray_range > 0; got {hold_steps}, {lookahead}, {ray_range}"
@@ -297,11 +293,12 @@ def make_env(policy: str, config: EnvConfig, map_seeds: Sequence[int] | None = N
     in the paper configuration (common.config.paper_env). haven, haven-k1 (and any other name): HavenNavEnv
     as `config` says (the default pipeline). The history length k is config.candidates.history.
     """
+    config = method_env(policy, config)
     if policy == "lstm":
         return HeadingNavEnv(config, map_seeds)
     if policy == "lstm-mpc":
         from actors.policies.mppi import MPPITracker
 
         return HavenNavEnv(config, map_seeds, tracker=MPPITracker())
-    return HavenNavEnv(method_env(policy, config), map_seeds)
+    return HavenNavEnv(config, map_seeds)
 

@@ -150,9 +150,9 @@ class HidingTracker:
         enemies: EnemyState,
         enemy_velocity: np.ndarray,
     ) -> np.ndarray:
-        """The command u toward `target` at low-level step `step`, from plain state (the 2D world and the
-        bridge alike). Binds itself to a new obstacle set; the velocity target is re-planned every
-        `replan_steps` steps, and at once for a new target."""
+        """The velocity target toward `target` at low-level step `step`, from plain state (the 2D world and
+        the bridge alike: a velocity-controlled robot takes it as it is). Binds itself to a new obstacle set;
+        the target is re-planned every `replan_steps` steps, and at once for a new subgoal."""
         if obstacles is not self._map:
             self.bind(world_cfg, obstacles)
             self._held = None
@@ -161,13 +161,15 @@ class HidingTracker:
         if held is None or (tx, ty) != held[1:3] or not 0 <= step - held[0] < self.cfg.replan_steps:
             v = self.plan(position, velocity, self.route(position, target), enemies, enemy_velocity)
             self._held = held = (step, tx, ty, v)
-        return self.dynamics.command(held[3], velocity)
+        return held[3]
 
     def command(self, world: World, target: np.ndarray) -> np.ndarray:
-        """The command u toward `target` for this step of `world`."""
-        return self.steer(
-            world.cfg, world.obstacles, world.t, world.position, world.velocity, target, world.enemies,
-            world.enemy_velocity,
-        )  # fmt: skip
+        """The command u toward `target` for this step of `world`: the bounded inverse smoothing of the
+        velocity target, through the world's integrator."""
+        velocity = world.velocity
+        v = self.steer(
+            world.cfg, world.obstacles, world.t, world.position, velocity, target, world.enemies, world.enemy_velocity
+        )
+        return self.dynamics.command(v, velocity)
 
     __call__ = command

@@ -35,7 +35,8 @@ import torch  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from actors.bridge.loop import BridgeConfig, BridgePlanner, GoalSelector, make_selector  # noqa: E402
+from actors.bridge.loop import BridgeConfig, BridgePlanner, make_selector  # noqa: E402
+from actors.policies.goal import GoalPolicy  # noqa: E402
 from actors.bridge.sim_robot import SimRobot, SimRobotConfig, drive_in_process, run_bridged_episode  # noqa: E402
 from actors.env import HavenNavEnv  # noqa: E402
 from actors.policies.haven import HavenPolicy  # noqa: E402
@@ -109,7 +110,7 @@ def outcomes(maps: list[int], episode_seed: int, name: str, selector_cfg: Bridge
     print(f"\n2. Outcomes, selector {name!r}, episode seed {episode_seed}, motion {robot.motion!r}")
     print("   map | 2D: success collision exposure(s) time(s) clearance(m) | bridged: the same | bridge drops")
     for map_seed in maps:
-        selector = GoalSelector() if selector_cfg.selector == "goal" else make_selector(selector_cfg)
+        selector = GoalPolicy() if selector_cfg.selector == "goal" else make_selector(selector_cfg)
         planar = run_episode(selector, True, EnvConfig(), map_seed, episode_seed)
         start = time.perf_counter()
         result, stats = run_bridged_episode(selector_cfg, dataclasses.replace(robot, map_seed=map_seed, episode_seed=episode_seed))

@@ -6,8 +6,11 @@ Loops (each on evaluation-style maps, fixed seeds, resets included; exposure is 
 - world floor: `World.step` with the agent standing still, 150 steps per episode (integrator, pymunk,
   enemies, exposure, metrics: what every method pays);
 - pf-fov: the PF + predicted-FoV baseline (the world plus HAVEN's controller every step);
-- env: `HavenNavEnv` always choosing the goal (the controller every step, and at every decision, i.e. every
-  H = 20 steps, visibility polygons, candidates, features and history).
+- hiding: the world plus the default's hiding tracker (actors/tracker.py) every step, aimed at the goal;
+- env: `HavenNavEnv` in the default pipeline (hiding tracker; cover candidates, exposure features and history
+  every H = 8 steps) and in the paper's (potential field; visibility polygons, candidates, features and
+  history every H = 20 steps), always choosing the goal, and choosing uniformly among the valid candidates
+  (what a training actor at epsilon 1 does).
 Each figure is the best of --repeats runs, as CPU time of this process (`time.process_time`, robust to other
 load on a shared machine) and as wall time. Ratios are against the world floor measured in the same process.
 
@@ -35,8 +38,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from actors.env import HavenNavEnv  # noqa: E402
 from actors.policies.pf_fov import PotentialFieldPolicy  # noqa: E402
+from actors.tracker import HidingTracker  # noqa: E402
 from actors.world import World  # noqa: E402
-from common.config import EnvConfig  # noqa: E402
+from common.config import EnvConfig, paper_env  # noqa: E402
 from common.geometry import (  # noqa: E402
     EnemyState,
     cast_rays,
@@ -45,7 +49,8 @@ from common.geometry import (  # noqa: E402
     visibility_union,
 )
 
-STEPS_GOAL = 5_000
+ACTOR_GOAL = 2_000
+"""Low-level steps/s per core a training actor must keep in the default pipeline (30 minutes of data)."""
 POLYGON_GOAL_MS = 0.3
 
 
@@ -82,14 +87,28 @@ def pf_fov(cfg: EnvConfig, episodes: int) -> int:
     return steps
 
 
-def env_goal(cfg: EnvConfig, episodes: int) -> tuple[int, int]:
+def hiding(cfg: EnvConfig, episodes: int) -> int:
+    steps = 0
+    for map_seed in range(episodes):
+        world = World(cfg.world, map_seed, 0)
+        tracker = HidingTracker(cfg.hiding)
+        while not world.done:
+            world.step(tracker(world, world.goal))
+        steps += world.t
+    return steps
+
+
+def env_loop(cfg: EnvConfig, episodes: int, uniform: bool) -> tuple[int, int]:
+    """Episodes of the env choosing the goal, or uniformly among valid candidates (seeded)."""
     env = HavenNavEnv(cfg)
+    rng = np.random.default_rng(0)
     steps = decisions = 0
     for map_seed in range(episodes):
-        env.reset(options={"map_seed": map_seed, "episode_seed": 0})
+        obs, _ = env.reset(options={"map_seed": map_seed, "episode_seed": 0})
         done = False
         while not done:
-            _, _, terminated, truncated, info = env.step(0)
+            action = int(rng.choice(np.flatnonzero(obs["obs_mask"]))) if uniform else 0
+            obs, _, terminated, truncated, info = env.step(action)
             steps += info["tau"]
             decisions += 1
             done = terminated or truncated
@@ -176,23 +195,29 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(f"{args.obstacles} obstacles, {args.enemies} enemies, {args.episodes} episodes per loop, best of {args.repeats}")
     floor_cpu, floor_wall = best_rate(lambda: world_floor(cfg, args.episodes), args.repeats)
-    pf_cpu, pf_wall = best_rate(lambda: pf_fov(cfg, args.episodes), args.repeats)
-    counts: list[tuple[int, int]] = []
-
-    def env_loop() -> int:
-        counts.append(env_goal(cfg, args.episodes))
-        return counts[-1][0]
-
-    env_cpu, env_wall = best_rate(env_loop, args.repeats)
-    steps, decisions = counts[-1]
     print("low-level steps/s (CPU time | wall time):")
-    print(f"  world floor     {floor_cpu:8.0f} | {floor_wall:8.0f}")
-    print(f"  pf-fov          {pf_cpu:8.0f} | {pf_wall:8.0f}   {pf_cpu / floor_cpu:.2f}x the floor")
-    print(
-        f"  env (goal)      {env_cpu:8.0f} | {env_wall:8.0f}   {env_cpu / floor_cpu:.2f}x the floor, "
-        f"{steps / decisions:.1f} steps per decision"
-    )
-    print(f"  goal >= {STEPS_GOAL} steps/s through the env: {'met' if env_cpu >= STEPS_GOAL else 'NOT met'}")
+    print(f"  world floor            {floor_cpu:8.0f} | {floor_wall:8.0f}")
+    for name, loop in (("pf-fov", pf_fov), ("hiding tracker", hiding)):
+        cpu, wall = best_rate(lambda: loop(cfg, args.episodes), args.repeats)
+        print(f"  {name:22s} {cpu:8.0f} | {wall:8.0f}   {cpu / floor_cpu:.2f}x the floor")
+    for pipeline, env_cfg in (("default", cfg), ("paper", paper_env(cfg))):
+        for uniform in (False, True):
+            counts: list[tuple[int, int]] = []
+
+            def loop() -> int:
+                counts.append(env_loop(env_cfg, args.episodes, uniform))
+                return counts[-1][0]
+
+            cpu, wall = best_rate(loop, args.repeats)
+            steps, decisions = counts[-1]
+            label = f"env {pipeline} ({'uniform' if uniform else 'goal'})"
+            print(
+                f"  {label:22s} {cpu:8.0f} | {wall:8.0f}   {cpu / floor_cpu:.2f}x the floor, "
+                f"{steps / decisions:.1f} steps per decision"
+            )
+            if pipeline == "default" and uniform:
+                verdict = "met" if cpu >= ACTOR_GOAL else "NOT met"
+                print(f"  a training actor's budget, >= {ACTOR_GOAL} steps/s per core in the default pipeline: {verdict}")
     bench_polygons(cfg, args.polygons)
     return 0
 

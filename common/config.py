@@ -356,9 +356,18 @@ PAPER_METHODS = ("haven-paper",)
 """Methods that run (and train) in the `paper` configuration whatever the env config says."""
 
 
+HEADING_METHODS = ("lstm",)
+"""Methods that act in the heading env (actors/heading_env.py): 9 heading actions, 16 features each."""
+
+
 def method_env(policy: str, env: EnvConfig) -> EnvConfig:
-    """The env a method runs in: the paper configuration for PAPER_METHODS, `env` for every other."""
-    return paper_env(env) if policy in PAPER_METHODS else env
+    """The env a method runs in: the paper configuration for PAPER_METHODS; for HEADING_METHODS 9 slots of
+    16 features (the heading env's actions); `env` for every other."""
+    if policy in PAPER_METHODS:
+        return paper_env(env)
+    if policy in HEADING_METHODS:
+        return dataclasses.replace(env, candidates=dataclasses.replace(env.candidates, max_candidates=9, features="paper"))
+    return env
 
 
 @dataclasses.dataclass

@@ -28,6 +28,11 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from common.config import CandidateConfig, ModelConfig
+
+#: The default pipeline's sizes (SPEC section 7); the learner passes its own.
+DEFAULT_C, DEFAULT_F = CandidateConfig().max_candidates, ModelConfig().n_features
+
 PROTOCOL_VERSION = 1
 
 REASONS: tuple[str, ...] = (
@@ -362,8 +367,8 @@ def decode_transitions(
     payload: bytes | bytearray | memoryview,
     *,
     history: int,
-    n_candidates: int = 9,
-    n_features: int = 16,
+    n_candidates: int = DEFAULT_C,
+    n_features: int = DEFAULT_F,
     max_batch: int = 4096,
     max_bytes: int | None = None,
     max_abs_reward: float = DEFAULT_MAX_ABS_REWARD,
@@ -447,8 +452,8 @@ def synthetic_transitions(
     *,
     batch: int = 64,
     history: int = 3,
-    n_candidates: int = 9,
-    n_features: int = 16,
+    n_candidates: int = DEFAULT_C,
+    n_features: int = DEFAULT_F,
     actor: str = "actor-0",
     incarnation: str = "0000",
     seq: int = 0,

@@ -42,6 +42,7 @@ import torch.nn.functional as F
 from common.checkpoint import save_checkpoint
 from common.config import ConfigError, parse_cli, to_dict
 from common.files import check_writable_file
+from common.features import FEATURE_NAMES
 from common.lstm_model import EnCoMPNetConfig, EnCoMPQNetwork, encomp_to_dict, heading_bin
 from common.runinfo import write_run_record
 from learner.log import LogError, ReadReport, iter_transitions
@@ -290,6 +291,11 @@ def train(cfg: CQLConfig, dataset: HeadingDataset | None = None) -> tuple[CQL, l
     log.info("dataset: %d transitions kept of %d read, %d dropped; heading bins %s", len(dataset), dataset.seen,
              dataset.dropped, np.bincount(dataset.arrays["action"], minlength=8).tolist())  # fmt: skip
     n_candidates, n_features = dataset.arrays["state"].shape[1:]
+    if n_features != len(FEATURE_NAMES):
+        raise ConfigError(
+            f"EnCoMP's state is the paper's {len(FEATURE_NAMES)}-D candidate features (its policy builds them at act "
+            f"time); this log's transitions carry {n_features}: train it on a haven-paper run's log"
+        )
     torch.manual_seed(cfg.seed)
     sizes = EnCoMPNetConfig(n_candidates=n_candidates, n_features=n_features, hidden=cfg.hidden, n_layers=cfg.n_layers)
     net = EnCoMPQNetwork(sizes)

@@ -35,9 +35,8 @@ BASELINE_POLICY = "pf-fov"
 
 
 def resolve_model(cfg: LearnerConfig) -> LearnerConfig:
-    """The config with the model's feature schema (and width) set from the env its method trains in: the
-    heading env of the end-to-end LSTM reads 16 features with the paper's scales."""
-    schema = "paper" if cfg.actor.policy == "lstm" else method_env(cfg.actor.policy, cfg.actor.env).candidates.features
+    """The config with the model's feature schema (and width) set from the env its method trains in."""
+    schema = method_env(cfg.actor.policy, cfg.actor.env).candidates.features
     model = dataclasses.replace(cfg.model, features=schema, n_features=len(feature_names(schema)))
     return dataclasses.replace(cfg, model=model)
 

@@ -50,9 +50,12 @@ def read_metrics(run_dir: str | Path) -> dict[str, list[tuple[float, int, float]
     return out
 
 
-def plot_learning_curve(run_dir: str | Path, out: str | Path | None = None) -> Path:
+def plot_learning_curve(
+    run_dir: str | Path, out: str | Path | None = None, references: dict[str, float] | None = None
+) -> Path:
     """Greedy validation success and exposure vs wall-clock minutes (training dotted, pf-fov on the same
-    validation maps dashed) as a PNG."""
+    validation maps dashed) as a PNG. `references`: more exposure lines, e.g. the oracle's and the best
+    baseline's on the same validation units ({label: exposure in s})."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -70,6 +73,8 @@ def plot_learning_curve(run_dir: str | Path, out: str | Path | None = None) -> P
     for name, ax in (("baseline/success", ax1), ("baseline/exposure", ax2)):
         if name in m:
             ax.axhline(m[name][-1][2], color="gray", ls="--", label=f"pf-fov {name.split('/')[1]}")
+    for i, (label, exposure) in enumerate((references or {}).items()):
+        ax2.axhline(exposure, color=f"C{i + 3}", ls="-.", label=label)
     ax1.set(xlabel="wall-clock minutes", ylabel="success rate", ylim=(0, 1.05))
     ax2.set(xlabel="wall-clock minutes", ylabel="exposure (s)")
     for ax in (ax1, ax2):
@@ -81,3 +86,33 @@ def plot_learning_curve(run_dir: str | Path, out: str | Path | None = None) -> P
     fig.savefig(out)
     plt.close(fig)
     return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m learner.metrics RUN_DIR [--reference LABEL=EXPOSURE ...] [--out FILE]`: redraw a run's
+    learning curve, with reference exposure lines measured on the same validation units."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m learner.metrics", description=main.__doc__)
+    parser.add_argument("run_dir")
+    parser.add_argument("--reference", nargs="*", default=[], metavar="LABEL=EXPOSURE")
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args(argv)
+    references = {}
+    for item in args.reference:
+        label, eq, value = item.rpartition("=")
+        try:
+            references[label] = float(value)
+        except ValueError:
+            label = ""
+        if not eq or not label:
+            parser.error(f"--reference takes LABEL=EXPOSURE, got {item!r}")
+    try:
+        print(plot_learning_curve(args.run_dir, args.out, references))
+    except FileNotFoundError as exc:
+        parser.error(f"no metrics in {args.run_dir}: {exc}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

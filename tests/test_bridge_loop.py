@@ -40,9 +40,10 @@ from actors.bridge.sim_robot import (
 )
 from actors.world import WorldMap, generate_map
 from common.checkpoint import CheckpointError, save_checkpoint
-from common.config import ModelConfig, WorldConfig, ZenohConfig
+from common.config import EnvConfig, ModelConfig, WorldConfig, ZenohConfig
 from common.geometry import EnemyState
 from common.model import DTQN, model_to_dict, select_subgoal
+from common.pipeline import pipeline_record
 from common.wire import WireError
 from common.zenoh_session import free_tcp_endpoint, open_session
 
@@ -156,6 +157,9 @@ class RecordingSelector:
     def reset(self) -> None:
         self.inner.reset()
 
+    def env_config(self, base):
+        return self.inner.env_config(base)
+
     def select(self, obs, info) -> int:
         choice = self.inner.select(obs, info)
         self.calls.append(({k: v.copy() for k, v in obs.items()}, dict(info), choice))
@@ -167,17 +171,19 @@ def test_dtqn_weights_file_loads_and_drives_valid_decisions(tmp_path) -> None:
     model_cfg = ModelConfig()
     model = DTQN(model_cfg)
     path = tmp_path / "checkpoint.pt"
-    save_checkpoint(path, {"dqn": {"model": model_to_dict(model_cfg), "online": model.state_dict(), "updates": 0}})
+    pipeline = pipeline_record(EnvConfig())
+    save_checkpoint(path, {"dqn": {"model": model_to_dict(model_cfg), "online": model.state_dict(), "updates": 0}, "pipeline": pipeline})
     cfg = BridgeConfig(selector="dtqn", checkpoint=str(path), progress_seconds=0.0)
     selector = RecordingSelector(make_selector(cfg))
     robot = SimRobot(SimRobotConfig(map_seed=2, world=WorldConfig(max_steps=60)))
     planner = BridgePlanner(cfg, selector)
     drive_in_process(robot, planner)
     assert planner.invalid_choices == 0
-    assert len(selector.calls) >= 3  # the first decision, then at least every H = 20 periods
+    assert len(selector.calls) >= 3  # the first decision, then every H = 8 periods
+    assert planner.candidates == EnvConfig().candidates and planner.tracker is not None, "the checkpoint's pipeline"
     policy = selector.inner
     for n, (obs, info, choice) in enumerate(selector.calls):
-        assert obs["obs"].shape == (9, 3, 16) and obs["obs"].dtype == np.float32
+        assert obs["obs"].shape == (15, 3, 21) and obs["obs"].dtype == np.float32
         assert obs["pad_mask"].tolist() == [[0, 0, 1], [0, 1, 1], [1, 1, 1]][min(n, 2)]
         assert obs["obs_mask"][0] == 1 and obs["obs_mask"][choice] == 1
         q = policy.q_values(obs)
@@ -193,10 +199,12 @@ def test_dtqn_selector_reports_unusable_weights(tmp_path) -> None:
         make_selector(BridgeConfig(selector="dtqn"))
     with pytest.raises(CheckpointError, match="no checkpoint"):
         make_selector(BridgeConfig(selector="dtqn", checkpoint=str(tmp_path / "missing.pt")))
-    model_cfg = ModelConfig(history=2)
-    path = tmp_path / "k2.pt"
-    save_checkpoint(path, {"dqn": {"model": model_to_dict(model_cfg), "online": DTQN(model_cfg).state_dict()}})
-    with pytest.raises(ValueError, match="k=2"):
+    # A network that reads the paper's 16 features, recorded with the default pipeline (21 features).
+    model_cfg = ModelConfig(features="paper", n_features=16)
+    path = tmp_path / "mismatch.pt"
+    record = pipeline_record(EnvConfig())
+    save_checkpoint(path, {"dqn": {"model": model_to_dict(model_cfg), "online": DTQN(model_cfg).state_dict()}, "pipeline": record})
+    with pytest.raises(ValueError, match="reads 16 features"):
         make_selector(BridgeConfig(selector="dtqn", checkpoint=str(path)))
 
 

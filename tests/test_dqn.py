@@ -11,10 +11,9 @@ import torch
 from common.config import DQNConfig, ModelConfig
 from common.model import DTQN, double_dqn_target, td_error_for_priorities
 from learner.dqn import DoubleDQN
-from tests.test_model import make_obs
+from tests.test_model import PAPER16, make_obs
 
 C = 9
-
 
 
 def make_batch(rng: np.random.Generator, b: int, k: int = 3) -> dict[str, np.ndarray]:
@@ -41,7 +40,7 @@ def make_batch(rng: np.random.Generator, b: int, k: int = 3) -> dict[str, np.nda
 
 def make_learner(seed: int = 0, **cfg: object) -> DoubleDQN:
     torch.manual_seed(seed)
-    learner = DoubleDQN(DTQN(ModelConfig()), DQNConfig(**cfg))  # type: ignore[arg-type]
+    learner = DoubleDQN(DTQN(ModelConfig(**PAPER16)), DQNConfig(**cfg))  # type: ignore[arg-type]
     # A target that differs from the online net, so online-selects / target-evaluates is actually tested.
     with torch.no_grad():
         for p in learner.target.parameters():
@@ -112,7 +111,7 @@ def test_priorities_from_an_actor_match_the_learner() -> None:
 def test_priorities_without_a_target_use_the_online_net_for_both() -> None:
     batch = make_batch(np.random.default_rng(13), 12)
     torch.manual_seed(0)
-    learner = DoubleDQN(DTQN(ModelConfig()))  # target == online, as an actor's single copy
+    learner = DoubleDQN(DTQN(ModelConfig(**PAPER16)))  # target == online, as an actor's single copy
     expected, _ = reference_td(learner, batch)
     learner.online.train()
     got = td_error_for_priorities(learner.online, batch)
@@ -219,7 +218,7 @@ def test_state_dict_round_trip_resumes_identically() -> None:
 
 
 def test_state_dict_of_another_model_is_rejected() -> None:
-    state = DoubleDQN(DTQN(ModelConfig(history=1))).state_dict()
+    state = DoubleDQN(DTQN(ModelConfig(**PAPER16, history=1))).state_dict()
     with pytest.raises(ValueError, match="history: received 1, expected 3"):
         make_learner().load_state_dict(state)
 

@@ -16,9 +16,11 @@ from gymnasium.utils.env_checker import check_env
 from actors.controller import PotentialFieldController
 from actors.env import REWARD_TERMS, HavenNavEnv
 from actors.world import World
-from common.config import CandidateConfig, EnvConfig, RewardConfig, WorldConfig
+from common.config import EnvConfig, RewardConfig, WorldConfig, paper_env
 
 OPTIONS = {"map_seed": 3, "episode_seed": 1}
+PAPER = paper_env(EnvConfig())
+"""SPEC sections 2-3 as written: obstacle candidates that end a decision when reached, the paper's reward."""
 
 
 def config(**world) -> EnvConfig:
@@ -52,7 +54,8 @@ def test_observations_and_reset_options():
     env = HavenNavEnv()
     obs, info = env.reset(options=OPTIONS)
     assert env.observation_space.contains(obs)
-    assert obs["obs"].shape == (9, 3, 16) and obs["obs"].dtype == np.float32
+    assert obs["obs"].shape == (15, 3, 21) and obs["obs"].dtype == np.float32
+    assert HavenNavEnv(PAPER).reset(options=OPTIONS)[0]["obs"].shape == (9, 3, 16)
     assert info["map_seed"] == 3 and info["episode_seed"] == 1 and info["prev_action"] is None
     np.testing.assert_array_equal(info["action_mask"], obs["obs_mask"].astype(bool))
     again, _ = env.reset(options=OPTIONS)
@@ -105,10 +108,15 @@ def expected_decision(env: HavenNavEnv, t0: int, tau: int, target, approach, is_
     traj = np.asarray(world.trajectory)
     counts = collisions[t0 : t0 + tau] + [world.collision_steps]
     ret, undiscounted = 0.0, 0.0
+    paper = rc.shaping == "paper"
+    diagonal = math.dist(world.cfg.bounds[:2], world.cfg.bounds[2:])
     for j in range(1, tau + 1):
         p0, p1 = traj[t0 + j - 1], traj[t0 + j]
-        r = rc.w_progress * (math.dist(p0, target) - math.dist(p1, target))
-        r += rc.w_goal_progress * (math.dist(p0, world.goal) - math.dist(p1, world.goal))
+        if paper:
+            r = rc.w_progress * (math.dist(p0, target) - math.dist(p1, target))
+            r += rc.w_goal_progress * (math.dist(p0, world.goal) - math.dist(p1, world.goal))
+        else:  # gamma Phi(s') - Phi(s), Phi = w (D - d_goal)
+            r = rc.w_potential * (rc.gamma * (diagonal - math.dist(p1, world.goal)) - (diagonal - math.dist(p0, world.goal)))
         r -= rc.w_exposed * world.exposed_trace[t0 + j]
         r -= rc.w_collision * (counts[j] - counts[j - 1])
         r -= rc.w_time
@@ -116,7 +124,7 @@ def expected_decision(env: HavenNavEnv, t0: int, tau: int, target, approach, is_
         reached_goal = math.dist(p1, world.goal) <= world.cfg.goal_radius
         if last and reached_goal:
             r += rc.b_goal
-        elif last and not is_goal and (
+        elif last and paper and not is_goal and (
             math.dist(p1, target) <= cc.subgoal_reached or math.dist(p1, approach) <= cc.approach_reached
         ):
             r += rc.b_subgoal
@@ -127,9 +135,9 @@ def expected_decision(env: HavenNavEnv, t0: int, tau: int, target, approach, is_
     return ret, undiscounted
 
 
+@pytest.mark.parametrize("cfg", [PAPER, EnvConfig()], ids=["paper", "default"])
 @pytest.mark.parametrize("map_seed", [3, 8])
-def test_rewards_discount_and_cost_bookkeeping(map_seed):
-    cfg = EnvConfig()
+def test_rewards_discount_and_cost_bookkeeping(map_seed, cfg):
     tracker = RecordingTracker(cfg)
     env = HavenNavEnv(cfg, tracker=tracker)
     obs, info = env.reset(options={"map_seed": map_seed, "episode_seed": 0})
@@ -162,7 +170,7 @@ def test_rewards_discount_and_cost_bookkeeping(map_seed):
 
 
 def test_subgoal_reached_ends_the_decision():
-    env = HavenNavEnv()
+    env = HavenNavEnv(PAPER)
     cc, rc = env.config.candidates, env.config.reward
     for map_seed in range(40):
         obs, info = env.reset(options={"map_seed": map_seed, "episode_seed": 0})
@@ -202,19 +210,21 @@ def test_goal_episode_metrics_at_the_end():
 
 
 def test_timeout_is_a_truncation_with_the_failure_penalty():
-    env = HavenNavEnv(config(max_steps=25))
+    H = EnvConfig().candidates.decision_steps
+    env = HavenNavEnv(config(max_steps=H + 5))
     env.reset(options=OPTIONS)
     _, _, terminated, truncated, info = env.step(0)
-    assert not (terminated or truncated) and info["tau"] == 20
+    assert not (terminated or truncated) and info["tau"] == H
     _, _, terminated, truncated, info = env.step(0)
     assert truncated and not terminated and info["tau"] == 5
     assert info["rewards"]["timeout"] == env.config.reward.p_fail
     m = info["episode_metrics"]
-    assert m["success"] == 0.0 and math.isnan(m["time_to_goal"]) and m["steps"] == 25
+    assert m["success"] == 0.0 and math.isnan(m["time_to_goal"]) and m["steps"] == H + 5
 
 
 def test_history_in_the_observation():
     env = HavenNavEnv()
+    C, F = env.config.candidates.max_candidates, env.n_features
     obs, info = env.reset(options=OPTIONS)
     assert obs["pad_mask"].tolist() == [0, 0, 1]
     np.testing.assert_array_equal(obs["obs"][:, :2], 0.0)
@@ -226,12 +236,12 @@ def test_history_in_the_observation():
         assert not (terminated or truncated)
         assert obs["pad_mask"].tolist() == expected_pad
         for back, feat in enumerate(reversed(chosen[-2:]), start=2):
-            np.testing.assert_array_equal(obs["obs"][:, -back], np.broadcast_to(feat, (9, 16)))
+            np.testing.assert_array_equal(obs["obs"][:, -back], np.broadcast_to(feat, (C, F)))
         np.testing.assert_array_equal(obs["obs"][:, -1], env.features)
-    k1 = dataclasses.replace(EnvConfig(), candidates=CandidateConfig(history=1))
+    k1 = dataclasses.replace(EnvConfig(), candidates=dataclasses.replace(EnvConfig().candidates, history=1))
     env1 = HavenNavEnv(k1)
     obs, _ = env1.reset(options=OPTIONS)
-    assert obs["obs"].shape == (9, 1, 16) and obs["pad_mask"].tolist() == [1]
+    assert obs["obs"].shape == (C, 1, F) and obs["pad_mask"].tolist() == [1]
     obs, *_ = env1.step(0)
     assert env1.observation_space.contains(obs)
 

@@ -27,8 +27,9 @@ from actors.evaluate import (
     wilson_interval,
 )
 from common.checkpoint import save_checkpoint
-from common.config import ConfigError, ModelConfig
+from common.config import ConfigError, EnvConfig, ModelConfig
 from common.model import DTQN, model_to_dict
+from common.pipeline import pipeline_record
 
 Z95 = 1.959963984540054
 
@@ -253,7 +254,7 @@ def test_learned_method_with_a_checkpoint_and_its_history(tmp_path: Path) -> Non
     torch.manual_seed(0)
     model = DTQN(ModelConfig(history=1))  # the memory-less ablation: the env must build k = 1 histories
     ckpt = tmp_path / "checkpoint.pt"
-    save_checkpoint(ckpt, {"dqn": {"model": model_to_dict(model.cfg), "online": model.state_dict()}})
+    save_checkpoint(ckpt, {"dqn": {"model": model_to_dict(model.cfg), "online": model.state_dict()}, "pipeline": pipeline_record(EnvConfig())})
     report = evaluate(tiny(tmp_path / "eval", methods=("haven",), maps=(0, 1), episodes=1, gallery_maps=(), checkpoint=(f"haven={ckpt}",)))
     assert report.ran == {"haven": 1} and report.failed == {"haven": 0}
     rows = read_csv(tmp_path / "eval" / "episodes-haven.csv")

@@ -46,6 +46,7 @@ from common.config import (
     ModelConfig,
     ReplayConfig,
     WorldConfig,
+    paper_env,
 )
 from common.features import NO_ENEMY_DISTANCE, N_FEATURES
 from common.geometry import EnemyState, Obstacles, box_edges
@@ -62,9 +63,10 @@ from common.lstm_model import (
 )
 from common.model import DTQN, FEATURE_NAMES, model_from_dict, model_to_dict
 from common.wire import encode_weights
+from actors.tracker import HidingTracker
 from learner import cql
 from learner.__main__ import run
-from learner.learner import Learner
+from learner.learner import Learner, resolve_model
 from learner.log import McapRecorder
 
 C, F = 9, 16
@@ -73,12 +75,13 @@ FAST_WORLD = WorldConfig(max_steps=80)
 
 
 def lstm_config(**overrides) -> ModelConfig:
-    return ModelConfig(arch="lstm", **overrides)
+    """The end-to-end LSTM's network: the heading env's 16 features (with the paper schema's scales)."""
+    return ModelConfig(**{"arch": "lstm", "features": "paper", "n_features": 16, **overrides})
 
 
-def fresh_lstm(k: int = 3, seed: int = 0) -> LSTMQNetwork:
+def fresh_lstm(k: int = 3, seed: int = 0, **overrides) -> LSTMQNetwork:
     torch.manual_seed(seed)
-    return LSTMQNetwork(lstm_config(history=k)).eval()
+    return LSTMQNetwork(lstm_config(history=k, **overrides)).eval()
 
 
 def random_obs(rng: np.random.Generator, b: int, k: int) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
@@ -193,9 +196,6 @@ def test_heading_env_passes_the_gymnasium_checker():
     env = HeadingNavEnv(EnvConfig(world=FAST_WORLD))
     check_env(env, skip_render_check=True)
     assert env.observation_space["obs"].shape == (N_ACTIONS, 3, N_FEATURES)
-    with pytest.raises(ValueError, match="max_candidates"):
-        five = dataclasses.replace(EnvConfig().candidates, max_candidates=5)
-        HeadingNavEnv(dataclasses.replace(EnvConfig(), candidates=five))
 
 
 def test_heading_features_on_a_hand_built_scene():
@@ -266,10 +266,12 @@ def test_make_env_builds_the_env_each_method_trains_in():
     cfg = EnvConfig(world=FAST_WORLD)
     assert isinstance(make_env("lstm", cfg), HeadingNavEnv)
     mpc = make_env("lstm-mpc", cfg)
-    assert isinstance(mpc, HavenNavEnv) and isinstance(mpc._tracker, MPPITracker)
+    assert isinstance(mpc, HavenNavEnv) and isinstance(mpc.tracker, MPPITracker)
     for name in ("haven", "haven-k1"):
         env = make_env(name, cfg)
-        assert isinstance(env, HavenNavEnv) and env._tracker is None
+        assert isinstance(env, HavenNavEnv) and isinstance(env.tracker, HidingTracker)
+    paper = make_env("haven-paper", cfg)
+    assert paper.tracker is None and paper.config.candidates.generator == "paper", "the potential field drives"
 
 
 # -- the policies ----------------------------------------------------------------------------------------------
@@ -295,7 +297,7 @@ def test_lstm_policy_replays_the_training_env_greedy_episode_exactly():
 
 
 def test_lstm_mpc_policy_tracks_its_subgoals_with_mppi():
-    policy = LSTMMPCPolicy(model=fresh_lstm(3, seed=6), n_samples=16)
+    policy = LSTMMPCPolicy(model=fresh_lstm(3, seed=6, features="exposure", n_features=21), n_samples=16)
     metrics = run_episode(policy, True, EnvConfig(world=WorldConfig(max_steps=40)), 4, 0)
     assert metrics["steps"] > 0 and metrics["decisions"] >= 1
     assert policy.tracker._world is not None, "the MPPI tracker never drove"
@@ -343,7 +345,7 @@ def test_each_online_method_trains_briefly_and_its_checkpoint_runs_an_episode(tm
     learner = run(cfg, threading.Event())
     assert learner.dqn.updates == 6 and learner.accepted >= 16
     net = load_q_network(tmp_path / "run" / "checkpoint.pt")
-    assert isinstance(net, DTQN if policy == "haven-k1" else LSTMQNetwork) and net.cfg == model
+    assert isinstance(net, DTQN if policy == "haven-k1" else LSTMQNetwork) and net.cfg == resolve_model(cfg).model
     trained = make_policy(policy, checkpoint=str(tmp_path / "run" / "checkpoint.pt"))
     metrics = run_episode(trained, is_subgoal_policy(policy), EnvConfig(world=WorldConfig(max_steps=max_steps)), 7, 0)
     assert metrics["steps"] > 0
@@ -435,8 +437,9 @@ def test_conservative_term_pushes_unseen_headings_below_the_logged_one(tmp_path)
 
 
 def _log_real_transitions(log_dir, episodes: int = 3) -> int:
-    """HavenNav transitions from random valid subgoals, batched by the adder, recorded like a learner does."""
-    env = HavenNavEnv(EnvConfig(world=WorldConfig(max_steps=100)))
+    """HavenNav transitions from random valid subgoals, batched by the adder, recorded like a learner does (in
+    the paper configuration, whose 16-D candidate state EnCoMP learns from)."""
+    env = HavenNavEnv(paper_env(EnvConfig(world=WorldConfig(max_steps=100))))
     adder = SMDPAdder(16)
     rng = np.random.default_rng(0)
     written = 0

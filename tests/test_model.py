@@ -23,6 +23,9 @@ from common.model import (
     select_subgoal,
 )
 
+PAPER16 = {"features": "paper", "n_features": 16}
+"""The paper's 16-D schema: these tests feed hand-made 16-feature batches."""
+
 C = 9
 F = 16
 
@@ -48,7 +51,7 @@ def make_obs(rng: np.random.Generator, b: int, k: int, shared: bool = True) -> t
 @pytest.fixture
 def net() -> DTQN:
     torch.manual_seed(0)
-    return DTQN(ModelConfig()).eval()
+    return DTQN(ModelConfig(**PAPER16)).eval()
 
 
 def test_feature_schema_matches_spec() -> None:
@@ -56,7 +59,7 @@ def test_feature_schema_matches_spec() -> None:
         "x", "y", "vx", "vy", "gx-x", "gy-y", "d_goal", "cx", "cy", "cx-x", "cy-y", "d_cand",
         "n_enemy", "d_min_enemy", "n_vis", "seen",
     )  # fmt: skip
-    assert len(DEFAULT_FEATURE_OFFSETS) == len(DEFAULT_FEATURE_SCALES) == ModelConfig().n_features
+    assert len(DEFAULT_FEATURE_OFFSETS) == len(DEFAULT_FEATURE_SCALES) == ModelConfig(**PAPER16).n_features
     # Corner positions of the [-5, 15]^2 workspace land at -1 and 1.
     x = FEATURE_NAMES.index("x")
     assert (-5 - DEFAULT_FEATURE_OFFSETS[x]) / DEFAULT_FEATURE_SCALES[x] == -1.0
@@ -142,7 +145,7 @@ def test_causality(net: DTQN, shared: bool) -> None:
 
 def test_memoryless_k1() -> None:
     torch.manual_seed(0)
-    net = DTQN(ModelConfig(history=1))
+    net = DTQN(ModelConfig(**PAPER16, history=1))
     obs, pad = make_obs(np.random.default_rng(6), 4, 1)
     assert pad.all()
     q = net(obs, pad)
@@ -156,13 +159,13 @@ def test_feature_scales_live_in_the_state_dict() -> None:
     offsets = tuple(float(i) for i in range(F))
     scales = tuple(float(i + 2) for i in range(F))
     torch.manual_seed(0)
-    source = DTQN(ModelConfig(), feature_offsets=offsets, feature_scales=scales).eval()
+    source = DTQN(ModelConfig(**PAPER16), feature_offsets=offsets, feature_scales=scales).eval()
     buffer = io.BytesIO()
     torch.save(source.state_dict(), buffer)
     state = torch.load(io.BytesIO(buffer.getvalue()), weights_only=True)
     assert state["feature_scale"].tolist() == list(scales)
     assert state["feature_offset"].tolist() == list(offsets)
-    receiver = DTQN(ModelConfig()).eval()  # built with the defaults, like an actor would be
+    receiver = DTQN(ModelConfig(**PAPER16)).eval()  # built with the defaults, like an actor would be
     receiver.load_state_dict(state)
     assert receiver.feature_scale.tolist() == list(scales)
     obs, pad = make_obs(np.random.default_rng(7), 3, 3)
@@ -173,9 +176,9 @@ def test_feature_scales_live_in_the_state_dict() -> None:
 def test_normalization_is_applied() -> None:
     """Doubling offsets, scales and inputs together leaves Q unchanged; doubling only the inputs does not."""
     torch.manual_seed(0)
-    net = DTQN(ModelConfig()).eval()
+    net = DTQN(ModelConfig(**PAPER16)).eval()
     doubled = DTQN(
-        ModelConfig(),
+        ModelConfig(**PAPER16),
         feature_offsets=tuple(2 * o for o in DEFAULT_FEATURE_OFFSETS),
         feature_scales=tuple(2 * s for s in DEFAULT_FEATURE_SCALES),
     ).eval()
@@ -189,9 +192,9 @@ def test_normalization_is_applied() -> None:
 
 def test_bad_feature_scales_raise() -> None:
     with pytest.raises(ValueError, match="positive"):
-        DTQN(ModelConfig(), feature_scales=(0.0,) * F)
+        DTQN(ModelConfig(**PAPER16), feature_scales=(0.0,) * F)
     with pytest.raises(ValueError, match="16 entries"):
-        DTQN(ModelConfig(), feature_offsets=(0.0,) * 3)
+        DTQN(ModelConfig(**PAPER16), feature_offsets=(0.0,) * 3)
 
 
 @settings(max_examples=200, deadline=None)
@@ -252,7 +255,7 @@ def test_select_subgoal_errors() -> None:
 
 
 def test_model_description_round_trips_through_msgpack() -> None:
-    cfg = ModelConfig(history=1, n_layers=3, dropout=0.1)
+    cfg = ModelConfig(**PAPER16, history=1, n_layers=3, dropout=0.1)
     wire = msgpack.unpackb(msgpack.packb(model_to_dict(cfg)))
     assert model_from_dict(wire) == cfg
     assert model_from_dict(wire, expect=cfg) == cfg
@@ -261,9 +264,9 @@ def test_model_description_round_trips_through_msgpack() -> None:
 
 
 def test_model_description_mismatches_are_clear() -> None:
-    good = model_to_dict(ModelConfig())
+    good = model_to_dict(ModelConfig(**PAPER16))
     with pytest.raises(ValueError, match="history: received 1, expected 3"):
-        model_from_dict(model_to_dict(ModelConfig(history=1)), expect=ModelConfig())
+        model_from_dict(model_to_dict(ModelConfig(**PAPER16, history=1)), expect=ModelConfig(**PAPER16))
     with pytest.raises(ValueError, match="architecture"):
         model_from_dict({**good, "arch": "lstm"})
     with pytest.raises(ValueError, match=r"missing fields \['d_model'\]"):
@@ -288,7 +291,7 @@ def test_network_fits_a_toy_q_function_that_needs_memory(history_visible: bool) 
     """
     torch.manual_seed(0)
     rng = np.random.default_rng(10)
-    cfg = ModelConfig()
+    cfg = ModelConfig(**PAPER16)
     net = DTQN(cfg)
     optimizer = torch.optim.Adam(net.parameters(), lr=3e-3)
     d_cand, seen = FEATURE_NAMES.index("d_cand"), FEATURE_NAMES.index("seen")

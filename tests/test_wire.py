@@ -19,6 +19,9 @@ from hypothesis.extra import numpy as hnp
 from common import wire
 from common.wire import ARRAY_FIELDS, EPISODE_FIELDS, REASONS, Keys, TransitionBatch, WireError
 
+C, F = wire.DEFAULT_C, wire.DEFAULT_F
+"""The default pipeline's candidates and features per candidate (the codec's defaults)."""
+
 FAST = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
@@ -73,7 +76,7 @@ def transition_batches(draw: st.DrawFn) -> tuple[TransitionBatch, int]:
         policy_version=draw(st.integers(0, 2**63 - 1)),
     )
     # hnp.arrays fills most of a large array with one drawn value, so big batches stay within hypothesis' budget
-    obs = draw(hnp.arrays(np.float32, (b, 9, k, 16), elements=finite))
+    obs = draw(hnp.arrays(np.float32, (b, C, k, F), elements=finite))
     reward = draw(hnp.arrays(np.float32, (b,), elements=st.floats(-1e4, 1e4, width=32)))
     return dataclasses.replace(base, obs=obs, reward=reward), k
 
@@ -100,7 +103,7 @@ def test_wire_dtype_strings_are_exact_numpy_typestrs() -> None:
     assert message["obs"]["dtype"] == "<f4"
     assert message["action"]["dtype"] == "<i8"
     assert message["obs_mask"]["dtype"] == "|u1"
-    assert message["obs"]["shape"] == [64, 9, 3, 16]
+    assert message["obs"]["shape"] == [64, C, 3, F]
 
 
 def test_encoder_casts_compatible_dtypes_and_rejects_lossy_ones() -> None:
@@ -183,7 +186,7 @@ def test_wrong_dtype_string(field: str, dtype: str) -> None:
 def test_wrong_shapes() -> None:
     batch = batch_of(batch=4)
     assert reason_of(wire.encode_transitions(batch), history=2) == "shape"  # k mismatch
-    assert reason_of(wire.encode_transitions(batch), n_features=15) == "shape"
+    assert reason_of(wire.encode_transitions(batch), n_features=F - 1) == "shape"
     message = raw(batch)
     cases = {
         "short data": dict(message, obs=dict(message["obs"], data=message["obs"]["data"][:-4])),
@@ -193,7 +196,7 @@ def test_wrong_shapes() -> None:
         "action not 1-D": dict(message, action=array_map(np.zeros((4, 1), np.int64))),
         "empty batch": {**message, **{n: array_map(np.zeros((0, *s), spec.dtype))
                                       for (n, spec), (_, s) in zip(ARRAY_FIELDS.items(), wire.item_shapes(
-                                          n_candidates=9, history=3, n_features=16).values())}},
+                                          n_candidates=C, history=3, n_features=F).values())}},
     }
     for name, broken in cases.items():
         assert reason_of(pack(broken)) == "shape", name
@@ -224,7 +227,7 @@ def test_value_ranges() -> None:
     assert reason_of(_modified("discount", (0,), 1.01)) == "range"
     assert reason_of(_modified("priority", (0,), 0.0)) == "range"
     assert reason_of(_modified("priority", (0,), -1.0)) == "range"
-    assert reason_of(_modified("action", (0,), 9)) == "range"
+    assert reason_of(_modified("action", (0,), C)) == "range"
     assert reason_of(_modified("action", (0,), -1)) == "range"
     assert reason_of(_modified("terminal", (0,), 2)) == "range"
     assert reason_of(_modified("truncated", (0,), 7)) == "range"

@@ -47,6 +47,7 @@ from actors.bridge import ros_msgs
 from actors.bridge.command import Pose2D, force_to_twist, wrap_angle
 from actors.bridge.polygen import PersistenceFilter, PolyGenConfig, polygen
 from actors.controller import PotentialFieldController
+from actors.policies.goal import GoalPolicy
 from actors.tracker import HidingTracker
 from common.candidates import centroids, make_candidates, subgoal_reached
 from common.config import TRACKERS, CandidateConfig, ControllerConfig, EnvConfig, TrackerConfig, WorldConfig
@@ -397,26 +398,17 @@ class Selector(Protocol):
     def select(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> int: ...
 
 
-class GoalSelector:
-    """Always the goal candidate (slot 0, never masked): the bridge without trained weights."""
-
-    def reset(self) -> None:
-        """Nothing to forget."""
-
-    def select(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> int:
-        """The goal's index, 0."""
-        return 0
-
-
 def make_selector(cfg: BridgeConfig) -> Selector:
     """The selector ``cfg.selector`` names; 'dtqn' loads ``cfg.checkpoint`` (ValueError when it is unusable)."""
     if cfg.selector == "goal":
-        return GoalSelector()
+        return GoalPolicy()
     if not cfg.checkpoint:
         raise ValueError("selector 'dtqn' needs a checkpoint (--bridge.checkpoint FILE), or use --bridge.selector goal")
     from actors.policies.haven import HavenPolicy
 
-    return HavenPolicy(checkpoint=cfg.checkpoint, hysteresis=cfg.hysteresis)
+    policy = HavenPolicy(checkpoint=cfg.checkpoint, hysteresis=cfg.hysteresis)
+    policy.env_config(EnvConfig())  # a network that cannot read its own pipeline's features fails here
+    return policy
 
 
 def planner_pipeline(cfg: BridgeConfig, selector: Selector) -> EnvConfig:
@@ -472,7 +464,8 @@ class Command:
     """Why: 'track' (following a subgoal), 'arrived', 'warmup' (persistence filter not yet filled),
     'no_goal', 'stale' (inputs too old) or 'stopped'."""
     force: tuple[float, float] = (0.0, 0.0)
-    """The controller's F_tot (map frame) when tracking."""
+    """What the tracker asked for (map frame) when tracking: the potential field's F_tot, or the hiding tracker's
+    velocity target."""
 
 
 @dataclasses.dataclass(frozen=True)

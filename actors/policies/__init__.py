@@ -23,6 +23,7 @@ SUBGOAL = {
     "haven-paper": "actors.policies.haven:HavenPolicy",
     "haven-k1": "actors.policies.haven:HavenPolicy",
     "oracle": "actors.policies.oracle:OraclePolicy",
+    "goal": "actors.policies.goal:GoalPolicy",
     "lstm-mpc": "actors.policies.lstm_mpc:LSTMMPCPolicy",
 }
 METHODS = tuple(LOW_LEVEL) + tuple(SUBGOAL)

@@ -11,6 +11,7 @@ import torch
 
 from common.checkpoint import load_checkpoint, load_dtqn
 from common.config import EnvConfig, method_env
+from common.features import feature_names
 from common.model import DTQN, select_subgoal
 from common.pipeline import env_from_record
 
@@ -38,10 +39,16 @@ class HavenPolicy:
         self.hysteresis = hysteresis
 
     def env_config(self, base: EnvConfig) -> EnvConfig:
-        """The pipeline this network was trained in, on `base`'s world."""
-        if self.from_checkpoint:
-            return env_from_record(self.pipeline, base)
-        return method_env(self.method, base)
+        """The pipeline this network was trained in, on `base`'s world; ValueError when the network cannot
+        read that pipeline's features."""
+        env = env_from_record(self.pipeline, base) if self.from_checkpoint else method_env(self.method, base)
+        width = len(feature_names(env.candidates.features))
+        if width != self.model.cfg.n_features:
+            raise ValueError(
+                f"the network reads {self.model.cfg.n_features} features per candidate, its pipeline's "
+                f"{env.candidates.features!r} schema has {width}"
+            )
+        return env
 
     @property
     def history(self) -> int:

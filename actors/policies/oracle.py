@@ -8,20 +8,17 @@ fresh enemy noise, the same draw for every candidate: the oracle knows the prese
 future. With `fair=False` each clone replays the world's own generator: it knows the future noise too.
 
 It bounds what any selector over the same candidates and tracker can reach; each subgoal method's regret is
-its exposure minus the oracle's on the same (map, episode) units (`python -m actors eval`). Options choose
-the pipeline it selects in (`generator`, `tracker`, `decision_steps`), so it bounds the paper's too.
+its exposure minus the oracle's on the same (map, episode) units (`python -m actors eval`). It selects in
+the pipeline of the env config (`--env.candidates.generator paper --env.tracker pf ...` bounds the paper's).
 """
 
 from __future__ import annotations
 
 import copy
-import dataclasses
 import math
 from typing import Any
 
 import numpy as np
-
-from common.config import EnvConfig
 
 USES_SIMULATOR = "uses the simulator, not deployable"
 
@@ -35,9 +32,6 @@ class OraclePolicy:
         w_time: float = 0.1,
         fair: bool = True,
         seed: int = 0,
-        generator: str = "",
-        tracker: str = "",
-        decision_steps: int = 0,
     ):
         """
         Args:
@@ -45,27 +39,14 @@ class OraclePolicy:
             w_time: weight of the time-to-goal estimate (s) against exposed seconds.
             fair: fresh enemy noise in the clones (SPEC section 8's fair oracle); False replays the future.
             seed: base of the fresh-noise draws (combined with the episode's seeds).
-            generator, tracker, decision_steps: override the env config's candidate generator, tracker and H
-                ('' / 0 keep them).
         """
-        if lookahead < 0 or w_time < 0 or decision_steps < 0:
-            raise ValueError("need lookahead >= 0, w_time >= 0 and decision_steps >= 0")
+        if lookahead < 0 or w_time < 0:
+            raise ValueError("need lookahead >= 0 and w_time >= 0")
         self.lookahead = lookahead
         self.w_time = w_time
         self.fair = fair
         self.seed = seed
-        self.overrides = {"generator": generator, "tracker": tracker, "decision_steps": decision_steps}
         self.env = None
-
-    def env_config(self, base: EnvConfig) -> EnvConfig:
-        """`base` with this oracle's overrides."""
-        o = self.overrides
-        candidates = base.candidates
-        if o["generator"]:
-            candidates = dataclasses.replace(candidates, generator=o["generator"])
-        if o["decision_steps"]:
-            candidates = dataclasses.replace(candidates, decision_steps=o["decision_steps"])
-        return dataclasses.replace(base, candidates=candidates, tracker=o["tracker"] or base.tracker)
 
     def attach(self, env) -> None:
         """The env whose world it clones (`actors.rollout.run_episode` attaches it after reset)."""
