@@ -5,8 +5,8 @@
 
 1. Loop time (one core, as a robot's companion computer would give it): the bridge's work per control
    period on the simulated robot - decode (PointCloud2 + Odometry CDR + the enemies message), perceive
-   (PolyGen + persistence filter), act (candidates, 16-D features, history and the DTQN when a decision is
-   due, then the potential-field controller and the twist) - against the 10 Hz budget of 100 ms. The
+   (PolyGen + persistence filter), act (candidates, features, history and the DTQN when a decision is
+   due, then the tracker and the twist) - against the 10 Hz budget of 100 ms. The
    selector is the DTQN of --checkpoint, or a freshly initialized DTQN of the same architecture (the same
    cost). Baseline in the same process: one low-level step of the 2D HavenNav env with the same DTQN
    (world physics included), i.e. what the policy costs when perception is free.
@@ -44,6 +44,7 @@ from actors.rollout import run_episode  # noqa: E402
 from common.checkpoint import save_checkpoint  # noqa: E402
 from common.config import EnvConfig, ModelConfig  # noqa: E402
 from common.model import DTQN, model_to_dict  # noqa: E402
+from common.pipeline import pipeline_record  # noqa: E402
 
 BUDGET_MS = 100.0
 METRICS = ("success", "collision", "exposure", "exposure_fraction", "time_to_goal", "path_length", "min_clearance")
@@ -54,7 +55,8 @@ def fresh_checkpoint(directory: str) -> str:
     torch.manual_seed(0)
     cfg = ModelConfig()
     path = str(Path(directory) / "fresh-dtqn.pt")
-    save_checkpoint(path, {"dqn": {"model": model_to_dict(cfg), "online": DTQN(cfg).state_dict(), "updates": 0}})
+    state = {"dqn": {"model": model_to_dict(cfg), "online": DTQN(cfg).state_dict(), "updates": 0}}
+    save_checkpoint(path, {**state, "pipeline": pipeline_record(EnvConfig())})
     return path
 
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -400,28 +400,17 @@ class Obstacles:
     def blocked(self, ax: float, ay: float, bx: float, by: float) -> bool:
         """Whether the segment a -> b crosses an obstacle edge (`segments_blocked` for one segment, the same
         arithmetic on plain floats after a bounding-box cull)."""
-        dx, dy = bx - ax, by - ay
-        lox, hix = (ax, bx) if ax <= bx else (bx, ax)
-        loy, hiy = (ay, by) if ay <= by else (by, ay)
-        for x0, y0, x1, y1, edges in self._boxes:
-            if x0 > hix or x1 < lox or y0 > hiy or y1 < loy:
-                continue
-            for px, py, ex, ey in edges:
-                denom = dx * ey - dy * ex
-                if abs(denom) < _EPS:
-                    continue
-                apx, apy = px - ax, py - ay
-                t = (apx * ey - apy * ex) / denom
-                if _END_TOL < t < 1 - _END_TOL and 0 <= (apx * dy - apy * dx) / denom <= 1:
-                    return True
-        return False
+        return next(self._crossed(ax, ay, bx, by), None) is not None
 
     def blocking(self, ax: float, ay: float, bx: float, by: float) -> list[int]:
         """Indices of the obstacles whose edges the segment a -> b crosses (`blocked`, per obstacle)."""
+        return list(self._crossed(ax, ay, bx, by))
+
+    def _crossed(self, ax: float, ay: float, bx: float, by: float) -> Iterator[int]:
+        """The obstacles the segment a -> b crosses, lazily (so `blocked` stops at the first)."""
         dx, dy = bx - ax, by - ay
         lox, hix = (ax, bx) if ax <= bx else (bx, ax)
         loy, hiy = (ay, by) if ay <= by else (by, ay)
-        out = []
         for i, (x0, y0, x1, y1, edges) in enumerate(self._boxes):
             if x0 > hix or x1 < lox or y0 > hiy or y1 < loy:
                 continue
@@ -432,9 +421,8 @@ class Obstacles:
                 apx, apy = px - ax, py - ay
                 t = (apx * ey - apy * ex) / denom
                 if _END_TOL < t < 1 - _END_TOL and 0 <= (apx * dy - apy * dx) / denom <= 1:
-                    out.append(i)
+                    yield i
                     break
-        return out
 
     def _maybe_within(self, x: float, y: float, max_distance: float) -> bool:
         """Whether some obstacle's bounding box comes within max_distance of (x, y): a cheap pre-check that

@@ -1,0 +1,145 @@
+"""`python -m actors.ablation`: what each change of the default pipeline buys (SPEC section 7), measured.
+
+Every row is one pipeline on the same (map, episode) units, evaluated with `actors.evaluate`:
+- the paper's configuration, then the paper's with one change of the default, then the default, then the
+  default with one change undone;
+- in each, the trivial selector (`goal`: the tracker alone) and the fair oracle (`oracle`, SPEC section 8:
+  the best any selector over those candidates and that tracker can do), plus the trained DTQN where a
+  checkpoint of that pipeline is given (`haven-paper` in the paper's row, `haven` in the default's).
+The feature schema and the reward shaping only change what a learner sees and is paid, so they show in the
+trained rows only; a trained network runs in the pipeline its checkpoint records.
+
+    python -m actors.ablation --out docs/results/ablation --maps 0 20 --episodes 5 \\
+        --checkpoint haven=runs/haven/checkpoint.pt haven-paper=runs/haven-paper/checkpoint.pt
+
+Each row's outputs go to OUT/<row>/ (resumable like any evaluation); OUT/summary.md is the table.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from actors.evaluate import EvalConfig, MethodSummary, evaluate
+from common.config import ConfigError, EnvConfig, paper_env, parse_cli
+from common.runinfo import atomic_write_text, git_revision
+
+
+def _candidates(env: EnvConfig, **changes) -> EnvConfig:
+    return dataclasses.replace(env, candidates=dataclasses.replace(env.candidates, **changes))
+
+
+COVER = {"generator": "cover", "max_candidates": EnvConfig().candidates.max_candidates}
+PAPER_CANDIDATES = {"generator": "paper", "max_candidates": 9}
+ROWS: tuple[tuple[str, str, Callable[[EnvConfig], EnvConfig], str], ...] = (
+    ("paper", "the paper's configuration (SPEC sections 2-3)", paper_env, "haven-paper"),
+    ("paper+hiding", "paper, with the hiding tracker", lambda e: dataclasses.replace(paper_env(e), tracker="hiding"), ""),
+    ("paper+cover", "paper, with the cover candidates", lambda e: _candidates(paper_env(e), **COVER), ""),
+    ("paper+H8", "paper, with H = 8", lambda e: _candidates(paper_env(e), decision_steps=8), ""),
+    ("default", "the default (all changes)", lambda e: e, "haven"),
+    ("default-pf", "default, with the potential field", lambda e: dataclasses.replace(e, tracker="pf"), ""),
+    ("default-paper-candidates", "default, with the paper's candidates", lambda e: _candidates(e, **PAPER_CANDIDATES), ""),
+    ("default-H20", "default, with H = 20", lambda e: _candidates(e, decision_steps=20), ""),
+)  # fmt: skip
+"""(directory, description, the row's env from the default one, the trained method of that pipeline)."""
+
+
+@dataclasses.dataclass
+class AblationConfig:
+    """`python -m actors.ablation`: each pipeline change's effect, with the goal selector and the oracle."""
+
+    out: str = "runs/ablation"
+    """Output directory: one evaluation directory per row and summary.md."""
+    maps: tuple[int, int] = (0, 20)
+    """Map seeds [start, stop) (evaluation maps)."""
+    episodes: int = 5
+    """Episodes per map."""
+    rows: tuple[str, ...] = ()
+    """Rows to run (directory names of ROWS); empty = all."""
+    checkpoint: tuple[str, ...] = ()
+    """Trained methods as METHOD=PATH: haven (the default pipeline) and haven-paper (the paper's)."""
+    workers: int = 2
+    """Worker processes per evaluation."""
+    oracle_lookahead: int = 20
+    """The oracle's lookahead in low-level steps (the same in every row, whatever its H)."""
+
+
+def run(cfg: AblationConfig) -> list[tuple[str, str, dict[str, MethodSummary]]]:
+    known = {name for name, *_ in ROWS}
+    unknown = sorted(set(cfg.rows) - known)
+    if unknown:
+        raise ConfigError(f"unknown ablation rows {unknown}; known: {', '.join(name for name, *_ in ROWS)}")
+    trained = dict(item.split("=", 1) for item in cfg.checkpoint if "=" in item)
+    if len(trained) != len(cfg.checkpoint) or not set(trained) <= {"haven", "haven-paper"}:
+        raise ConfigError("--checkpoint takes haven=PATH and/or haven-paper=PATH")
+    results = []
+    for name, description, make_env, method in ROWS:
+        if cfg.rows and name not in cfg.rows:
+            continue
+        methods = ["goal", "oracle"] + ([method] if method in trained else [])
+        eval_cfg = EvalConfig(
+            methods=tuple(methods), maps=cfg.maps, episodes=cfg.episodes, workers=cfg.workers,
+            out=str(Path(cfg.out) / name), gallery_maps=(), env=make_env(EnvConfig()),
+            checkpoint=tuple(f"{m}={trained[m]}" for m in methods if m in trained),
+            option=(f"oracle.lookahead={cfg.oracle_lookahead}",),
+        )  # fmt: skip
+        print(f"== {name}: {description}", flush=True)
+        report = evaluate(eval_cfg)
+        results.append((name, description, {s.method: s for s in report.summaries}))
+    return results
+
+
+def summary(cfg: AblationConfig, results: list[tuple[str, str, dict[str, MethodSummary]]]) -> str:
+    n = (cfg.maps[1] - cfg.maps[0]) * cfg.episodes
+    lines = [
+        "# Ablation: what each change of the default pipeline buys",
+        "",
+        f"Maps {cfg.maps[0]}..{cfg.maps[1] - 1} x {cfg.episodes} episodes ({n} units, the same in every row); "
+        f"code {git_revision()}. Exposure in s (mean [95 % map-bootstrap interval]) and success. `goal`: the "
+        "tracker alone; `oracle`: the fair lookahead oracle (uses the simulator, not deployable; lookahead "
+        f"{cfg.oracle_lookahead} steps); `trained`: the DTQN trained in that pipeline. Generated by "
+        "`python -m actors.ablation`; see docs/evaluation.md.",
+        "",
+        "| row | pipeline | goal exposure | oracle exposure | trained exposure | success goal / oracle / trained |",
+        "|---|---|---:|---:|---:|---|",
+    ]
+
+    def cell(s: MethodSummary | None) -> str:
+        if s is None:
+            return "-"
+        e = s.metrics["exposure"]
+        return f"{e.mean:.2f} [{e.lo:.2f}, {e.hi:.2f}]"
+
+    for name, description, by_method in results:
+        trained = by_method.get("haven") or by_method.get("haven-paper")
+        rates = " / ".join(f"{s.metrics['success'].mean:.3f}" if s else "-" for s in (by_method.get("goal"), by_method.get("oracle"), trained))
+        lines.append(
+            f"| {name} | {description} | {cell(by_method.get('goal'))} | {cell(by_method.get('oracle'))} | "
+            f"{cell(trained)} | {rates} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        cfg = parse_cli(AblationConfig, argv, __doc__)
+        results = run(cfg)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted: finished episodes are saved; rerun the same command to resume", file=sys.stderr)
+        return 130
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    text = summary(cfg, results)
+    atomic_write_text(out / "summary.md", text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
