@@ -74,6 +74,8 @@ class EvalConfig:
     """Per-method constructor options as METHOD.KEY=VALUE (VALUE a Python literal, else a string)."""
     gallery_maps: tuple[int, ...] = (0, 1, 2)
     """Maps rendered once per method (episode seed episode_seed_base) into OUT/gallery/; empty = none."""
+    gallery_video: bool = False
+    """Also animate each gallery episode as OUT/gallery/<method>-map<m>.gif (about 20 s of CPU each)."""
     bootstrap_resamples: int = 2000
     """Bootstrap resamples (the non-rate metrics' intervals and the rates' map-resampling ones)."""
     bootstrap_seed: int = 0
@@ -513,6 +515,8 @@ class Task:
     episode_seed: int
     render: str = ""
     """Also write a PNG of the episode here (a gallery task)."""
+    video: str = ""
+    """... and an animated GIF here (a gallery task with --gallery-video)."""
 
 
 Outcome = tuple[Task, dict[str, Any] | None, str]
@@ -535,15 +539,19 @@ class Runner:
         spec = self.specs[task.method]
         try:
             policy = copy.deepcopy(self.policies[task.method])
-            render = None
-            if task.render:
-                target = Path(task.render)
-                render = target.with_name(f".{target.stem}.tmp{target.suffix}")
+            # Pictures are written under a temporary name and renamed: a crash never leaves half a file.
+            temporary = {
+                final: Path(final).with_name(f".{Path(final).stem}.tmp{Path(final).suffix}")
+                for final in (task.render, task.video) if final
+            }  # fmt: skip
             start, cpu_start = time.perf_counter(), time.process_time()
-            metrics = run_episode(policy, spec.subgoal, spec.env, task.map_seed, task.episode_seed, render)
+            metrics = run_episode(
+                policy, spec.subgoal, spec.env, task.map_seed, task.episode_seed,
+                temporary.get(task.render), temporary.get(task.video),
+            )  # fmt: skip
             wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
-            if render:
-                os.replace(render, task.render)
+            for final, tmp in temporary.items():
+                os.replace(tmp, final)
         except Exception:  # one broken episode must not end the protocol; it is logged and retried on rerun
             return task, None, traceback.format_exc()
         row = {"method": task.method, "map_seed": task.map_seed, "episode_seed": task.episode_seed, **metrics}
@@ -710,11 +718,13 @@ def _evaluate_locked(
     tasks.sort(key=lambda t: (t.map_seed, t.episode_seed))
     gallery = out / "gallery"
     renders = [
-        Task(s.name, m, cfg.episode_seed_base, str(gallery / f"{s.name}-map{m}.png"))
+        Task(s.name, m, cfg.episode_seed_base, str(gallery / f"{s.name}-map{m}.png"),
+             str(gallery / f"{s.name}-map{m}.gif") if cfg.gallery_video else "")
         for s in specs
         for m in cfg.gallery_maps
         if not (gallery / f"{s.name}-map{m}.png").exists()
-    ]
+        or (cfg.gallery_video and not (gallery / f"{s.name}-map{m}.gif").exists())
+    ]  # fmt: skip
     if renders:
         gallery.mkdir(exist_ok=True)
     writers = {s.name: ResultsWriter(out / f"episodes-{s.name}.csv") for s in specs}
@@ -949,6 +959,10 @@ def summary_markdown(
         ]
         for g in cfg.gallery_maps:
             lines.append(f"| {g} | " + " | ".join(f"![{m} map {g}](gallery/{m}-map{g}.png)" for m in gallery_methods) + " |")
+        gifs = [(m, g) for g in cfg.gallery_maps for m in gallery_methods if (Path(cfg.out) / "gallery" / f"{m}-map{g}.gif").exists()]
+        if gifs:
+            lines += ["", "Animations (enemy cones over time; candidates and chosen subgoals of subgoal methods): "
+                      + ", ".join(f"[{m} map {g}](gallery/{m}-map{g}.gif)" for m, g in gifs)]  # fmt: skip
     return "\n".join(lines) + "\n"
 
 

@@ -301,3 +301,15 @@ def test_command_line_runs_the_reduced_flags(tmp_path: Path, capsys) -> None:
     printed = capsys.readouterr().out
     assert "| pf-fov | 2 |" in printed and "ran 2 episodes" in printed
     assert EvalConfig(reduced=True).map_seeds() == range(0, 10) and len(EvalConfig(reduced=True).episode_seeds()) == 5
+
+
+def test_gallery_video_animates_each_gallery_episode_and_the_summary_links_it(tmp_path: Path) -> None:
+    from PIL import Image
+
+    cfg = tiny(tmp_path, maps=(0, 1), episodes=1, gallery_video=True, env=EnvConfig(world=dataclasses.replace(EnvConfig().world, max_steps=8)))
+    evaluate(cfg)
+    gif = tmp_path / "gallery" / "pf-fov-map0.gif"
+    with Image.open(gif) as animation:
+        assert animation.n_frames > 1
+    assert "gallery/pf-fov-map0.gif" in (tmp_path / "summary.md").read_text()
+    assert not list((tmp_path / "gallery").glob(".*tmp*")), "no temporary picture is left behind"
