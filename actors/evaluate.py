@@ -124,6 +124,7 @@ METRICS = (
 
 PAPER_NAMES = {
     "haven": "HAVEN",
+    "haven-paper": "HAVEN",
     "haven-k1": "HAVEN memory-less (k=1)",
     "pf-fov": "Potential Fields + Predicted FoV Unions",
     "encomp": "EnCOMP",
@@ -133,7 +134,8 @@ PAPER_NAMES = {
     "greedy": "Visibility-Aware Greedy",
     "dwa": "DWA",
 }
-"""Our method names -> the rows of the paper's Table I (mppi is ours only)."""
+"""Our method names -> the rows of the paper's Table I (mppi is ours only; the default HAVEN and the paper's
+configuration both stand beside the paper's HAVEN)."""
 
 PAPER_SOURCE = "paper Table I"
 AUTHORS_SOURCE = "authors' code on seeds 0-99"
@@ -162,13 +164,15 @@ def load_reference(path: str | Path) -> Reference:
         path = REPO / path
     if not path.exists():
         return {}
-    ours = {paper: name for name, paper in PAPER_NAMES.items()}
+    ours: dict[str, list[str]] = {}
+    for name, paper in PAPER_NAMES.items():
+        ours.setdefault(paper, []).append(name)
     out: Reference = {}
     with path.open(newline="") as f:
         for row in csv.DictReader(f):
-            name = ours.get(row.get("method", ""))
+            names = ours.get(row.get("method", ""), [])
             source = row.get("source", "")
-            if name is None:
+            if not names:
                 continue
             if source == PAPER_SOURCE:
                 label = PAPER_SOURCE
@@ -183,7 +187,8 @@ def load_reference(path: str | Path) -> Reference:
                         values[m.key] = float(row[m.paper_column])
                     except (KeyError, TypeError, ValueError):
                         values[m.key] = math.nan
-            out.setdefault(name, {})[label] = values
+            for name in names:
+                out.setdefault(name, {})[label] = values
     return out
 
 
@@ -991,7 +996,8 @@ def summary_latex(summaries: Sequence[MethodSummary], reference: Reference, conf
             ci = f"{{\\scriptsize [{_fmt(m, ms.lo)}, {_fmt(m, ms.hi)}]}}"
             cells.append(f"{_fmt(m, ms.mean)} {ci}" if math.isfinite(ms.mean) else "--")
         lines.append(" & ".join([_tex(method_label(s.method)), str(s.episodes), *cells]) + " \\\\")
-    paper = [s.method for s in summaries if PAPER_SOURCE in reference.get(s.method, {})]
+    # One row per paper method, however many of ours stand beside it.
+    paper = list({PAPER_NAMES[s.method]: s.method for s in summaries if PAPER_SOURCE in reference.get(s.method, {})}.values())
     if paper:
         lines.append("\\midrule")
         for name in paper:
