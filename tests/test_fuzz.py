@@ -34,7 +34,7 @@ from common.config import LearnerConfig, ModelConfig, ZenohConfig
 from common.link import ZenohActorLink, ZenohLearnerLink
 from common.model import DTQN, model_to_dict
 from common.wire import (
-    ARRAY_FIELDS, REASONS, Keys, WireError, decode_episode, decode_stats, decode_transitions, encode_episode,
+    ARRAY_FIELDS, DEFAULT_C, REASONS, Keys, WireError, decode_episode, decode_stats, decode_transitions, encode_episode,
     encode_transitions, encode_weights, synthetic_transitions,
 )  # fmt: skip
 from common.zenoh_session import free_tcp_endpoint, open_session, wait_for_peer
@@ -166,7 +166,7 @@ class Hostile:
     def absurd_value(self) -> Message:
         name, value = self._pick([
             ("reward", 1e6), ("reward", -3e38), ("discount", 0.0), ("discount", 1.5), ("discount", -0.5),
-            ("priority", 0.0), ("priority", -1.0), ("action", -1), ("action", 9), ("action", 2**40),
+            ("priority", 0.0), ("priority", -1.0), ("action", -1), ("action", DEFAULT_C), ("action", 2**40),
             ("terminal", 2), ("truncated", 255),
         ])  # fmt: skip
 
@@ -307,7 +307,9 @@ def test_hostile_flood_is_dropped_and_counted_and_valid_messages_all_get_through
         return sum(learner.dropped.values()) + learner.accepted // BATCH + learner.episodes
 
     # Two whole batches beyond any bound, once each: the payload size check, and B > max_batch.
-    for payload in (b"\x00" * (20 << 20), encode_transitions(synthetic_transitions(rng, batch=4097, actor=BAD))):
+    # (The second at the paper's small candidate tensors, 14 MB: it is refused for its batch size alone.)
+    too_many = synthetic_transitions(rng, batch=4097, n_candidates=9, n_features=16, actor=BAD)
+    for payload in (b"\x00" * (48 << 20), encode_transitions(too_many)):
         put(f"transitions/{BAD}", payload)
         expected["oversized"] += 1
         sent += 1
@@ -328,7 +330,7 @@ def test_hostile_flood_is_dropped_and_counted_and_valid_messages_all_get_through
                 sent += 2
         deadline = time.monotonic() + DEADLINE_S
         while handled() < sent:  # drain each round, so the bounded inbox never overflows
-            assert time.monotonic() < deadline, f"round {round_}: {handled()} of {sent} messages handled"
+            assert time.monotonic() < deadline, f"round {round_}: {handled()} of {sent} messages handled; dropped {dict(learner.dropped)}, accepted {learner.accepted}, episodes {learner.episodes}, expected {dict(expected)}"
             if not learner.ingest():
                 time.sleep(0.005)
         learner.train(max_updates=2)  # and learn from what got through

@@ -21,6 +21,7 @@ from common.config import (
     ReplayConfig,
     WorldConfig,
     ZenohConfig,
+    paper_env,
     parse_cli,
 )
 from common.link import LocalLink, ZenohActorLink, ZenohLearnerLink
@@ -222,9 +223,11 @@ def test_epsilon_schedules():
 
 @pytest.mark.slow
 def test_short_training_beats_the_untrained_policy(tmp_path):
-    """Serial training of the default configuration (EnvConfig's candidates, features, reward and tracker;
-    the Double-DQN learner with a faster target copy) on easy maps with a tight step cap, where only a direct
-    route makes it in time. After 800 updates its greedy policy succeeds far more often, on 48 held-out
+    """Serial training of the paper's configuration (`haven-paper`: obstacle candidates, the 16 features,
+    the paper's reward, the potential field; the Double-DQN learner with a faster target copy) on easy maps
+    with a tight step cap, where only a direct route makes it in time. The learner is the same in every
+    pipeline; the paper's is the one where success separates a trained network from an untrained one (the
+    default's hiding tracker reaches the goal whatever it is told). After 800 updates its greedy policy succeeds far more often, on 48 held-out
     episodes, than the network it started from and than the uniformly exploring policy it acted with.
 
     The claim holds by a wide gap, not at a threshold: measured here, training seeds 0, 1 and 2 all reach
@@ -237,8 +240,10 @@ def test_short_training_beats_the_untrained_policy(tmp_path):
     from actors.rollout import run_episode
 
     world = WorldConfig(max_steps=150, n_obstacles=(4, 6), n_enemies=(2, 3))
-    env = EnvConfig(world=world)
-    actor = ActorConfig(publish_batch=16, env=env, train_obstacles=(4, 6), train_enemies=(2, 3), epsilon_decay=1500)
+    env = paper_env(EnvConfig(world=world))
+    actor = ActorConfig(
+        policy="haven-paper", publish_batch=16, env=env, train_obstacles=(4, 6), train_enemies=(2, 3), epsilon_decay=1500
+    )
     cfg = LearnerConfig(
         run_dir=str(tmp_path / "run"),
         serial=True,
@@ -269,7 +274,7 @@ def test_short_training_beats_the_untrained_policy(tmp_path):
     def success(policy) -> float:
         return float(np.mean([run_episode(policy, True, env, m, e)["success"] for m in range(100, 116) for e in range(3)]))
 
-    start = success(HavenPolicy(model=untrained))
+    start = success(HavenPolicy(model=untrained, method="haven-paper"))
     assert start <= 0.3, f"the untrained network already succeeds {start:.2f}: pick another seed"
-    learned, uniform = success(HavenPolicy(model=learner.dqn.online)), success(Uniform())
+    learned, uniform = success(HavenPolicy(model=learner.dqn.online, method="haven-paper")), success(Uniform())
     assert learned >= 0.5 and learned >= max(start, uniform) + 0.4, (learned, start, uniform)
