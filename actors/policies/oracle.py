@@ -24,8 +24,6 @@ USES_SIMULATOR = "uses the simulator, not deployable"
 
 
 class OraclePolicy:
-    uses_simulator = True
-
     def __init__(
         self,
         lookahead: int = 0,
