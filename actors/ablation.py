@@ -4,13 +4,14 @@ Every row is one pipeline on the same (map, episode) units, evaluated with `acto
 - the paper's configuration, then the paper's with one change of the default, then the default, then the
   default with one change undone;
 - in each, the trivial selector (`goal`: the tracker alone) and the fair oracle (`oracle`, SPEC section 8:
-  the best any selector over those candidates and that tracker can do), plus the trained DTQN where a
-  checkpoint of that pipeline is given (`haven-paper` in the paper's row, `haven` in the default's).
-The feature schema and the reward shaping only change what a learner sees and is paid, so they show in the
-trained rows only; a trained network runs in the pipeline its checkpoint records.
+  the best any selector over those candidates and that tracker can do), plus the DTQN trained in that
+  pipeline where `--checkpoint ROW=PATH` gives one (`haven-paper` in the paper's row, `haven` elsewhere;
+  a checkpoint of another pipeline is refused).
+The feature schema, the reward shaping and training options only change what a learner sees and is paid, so
+they show in the trained column only; rows with the same pipeline share one measurement of goal and oracle.
 
     python -m actors.ablation --out docs/results/ablation --maps 0 20 --episodes 5 \\
-        --checkpoint haven=runs/haven/checkpoint.pt haven-paper=runs/haven-paper/checkpoint.pt
+        --checkpoint default=runs/haven/checkpoint.pt paper=runs/haven-paper/checkpoint.pt
 
 Each row's outputs go to OUT/<row>/ (resumable like any evaluation); OUT/summary.md is the table.
 """
@@ -23,7 +24,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 from actors.evaluate import EvalConfig, MethodSummary, evaluate
-from common.config import ConfigError, EnvConfig, paper_env, parse_cli
+from common.checkpoint import CheckpointError, load_checkpoint
+from common.config import ConfigError, EnvConfig, method_env, paper_env, parse_cli
+from common.pipeline import env_from_record
 from common.runinfo import atomic_write_text, git_revision
 
 
@@ -59,35 +62,56 @@ class AblationConfig:
     rows: tuple[str, ...] = ()
     """Rows to run (directory names of ROWS); empty = all."""
     checkpoint: tuple[str, ...] = ()
-    """Trained methods as METHOD=PATH: haven (the default pipeline) and haven-paper (the paper's)."""
+    """Trained DTQNs as ROW=PATH (e.g. paper=runs/haven-paper/checkpoint.pt default=runs/haven/checkpoint.pt):
+    the network is evaluated in that row; it must have been trained in the row's pipeline."""
     workers: int = 2
     """Worker processes per evaluation."""
     oracle_lookahead: int = 20
     """The oracle's lookahead in low-level steps (the same in every row, whatever its H)."""
 
 
+def _check_pipeline(row: str, path: str, env: EnvConfig) -> None:
+    """Refuse a checkpoint trained in another pipeline than its row's (the row would be mislabelled)."""
+    try:
+        record = load_checkpoint(path).get("pipeline")
+    except CheckpointError as exc:
+        raise ConfigError(f"--checkpoint {row}: {exc}") from None
+    if env_from_record(record, EnvConfig()) != env:
+        raise ConfigError(f"--checkpoint {row}={path} was trained in another pipeline than the row {row!r}")
+
+
 def run(cfg: AblationConfig) -> list[tuple[str, str, dict[str, MethodSummary]]]:
-    known = {name for name, *_ in ROWS}
-    unknown = sorted(set(cfg.rows) - known)
+    known = [name for name, *_ in ROWS]
+    unknown = sorted(set(cfg.rows) - set(known))
     if unknown:
-        raise ConfigError(f"unknown ablation rows {unknown}; known: {', '.join(name for name, *_ in ROWS)}")
+        raise ConfigError(f"unknown ablation rows {unknown}; known: {', '.join(known)}")
     trained = dict(item.split("=", 1) for item in cfg.checkpoint if "=" in item)
-    if len(trained) != len(cfg.checkpoint) or not set(trained) <= {"haven", "haven-paper"}:
-        raise ConfigError("--checkpoint takes haven=PATH and/or haven-paper=PATH")
+    if len(trained) != len(cfg.checkpoint) or not set(trained) <= set(known):
+        raise ConfigError(f"--checkpoint takes ROW=PATH, ROW one of {', '.join(known)}")
+    rows = [row for row in ROWS if not cfg.rows or row[0] in cfg.rows]
+    for name, _, make_env, method in rows:
+        if name in trained:
+            _check_pipeline(name, trained[name], method_env(method, make_env(EnvConfig())))
+    measured: list[tuple[EnvConfig, dict[str, MethodSummary]]] = []  # goal and oracle, by pipeline
     results = []
-    for name, description, make_env, method in ROWS:
-        if cfg.rows and name not in cfg.rows:
-            continue
-        methods = ["goal", "oracle"] + ([method] if method in trained else [])
-        eval_cfg = EvalConfig(
-            methods=tuple(methods), maps=cfg.maps, episodes=cfg.episodes, workers=cfg.workers,
-            out=str(Path(cfg.out) / name), gallery_maps=(), env=make_env(EnvConfig()),
-            checkpoint=tuple(f"{m}={trained[m]}" for m in methods if m in trained),
-            option=(f"oracle.lookahead={cfg.oracle_lookahead}",),
-        )  # fmt: skip
+    for name, description, make_env, method in rows:
+        env = make_env(EnvConfig())
+        # Rows that differ only in training (same pipeline) share one measurement of goal and the oracle.
+        same = next((found for pipeline, found in measured if pipeline == env), None)
+        methods = ([] if same else ["goal", "oracle"]) + ([method] if name in trained else [])
+        by_method = dict(same or {})
         print(f"== {name}: {description}", flush=True)
-        report = evaluate(eval_cfg)
-        results.append((name, description, {s.method: s for s in report.summaries}))
+        if methods:
+            eval_cfg = EvalConfig(
+                methods=tuple(methods), maps=cfg.maps, episodes=cfg.episodes, workers=cfg.workers,
+                out=str(Path(cfg.out) / name), gallery_maps=(), env=env,
+                checkpoint=(f"{method}={trained[name]}",) if name in trained else (),
+                option=(f"oracle.lookahead={cfg.oracle_lookahead}",) if "oracle" in methods else (),
+            )  # fmt: skip
+            by_method.update({s.method: s for s in evaluate(eval_cfg).summaries})
+        if same is None:
+            measured.append((env, {m: by_method[m] for m in ("goal", "oracle")}))
+        results.append((name, description, by_method))
     return results
 
 
@@ -113,7 +137,7 @@ def summary(cfg: AblationConfig, results: list[tuple[str, str, dict[str, MethodS
         return f"{e.mean:.2f} [{e.lo:.2f}, {e.hi:.2f}]"
 
     for name, description, by_method in results:
-        trained = by_method.get("haven") or by_method.get("haven-paper")
+        trained = by_method.get("haven") or by_method.get("haven-paper")  # the row's trained method
         rates = " / ".join(f"{s.metrics['success'].mean:.3f}" if s else "-" for s in (by_method.get("goal"), by_method.get("oracle"), trained))
         lines.append(
             f"| {name} | {description} | {cell(by_method.get('goal'))} | {cell(by_method.get('oracle'))} | "

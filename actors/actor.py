@@ -92,7 +92,7 @@ class Actor:
         self.env = make_env(cfg.policy, training_env_config(cfg))
         self.k = cfg.env.candidates.history
         self.client = VariableClient(link, self.k)
-        self.adder = SMDPAdder(cfg.publish_batch)
+        self.adder = SMDPAdder(cfg.publish_batch, cfg.n_step)
         self.outbox: deque[tuple[int, bytes]] = deque()
         self.buffered = 0
         self.dropped = 0

@@ -419,6 +419,9 @@ class ActorConfig:
     """With N >= 2 actors, give actor i the fixed Ape-X epsilon 0.4^(1 + 7 i / (N - 1)) instead of the decay."""
     publish_batch: int = 32
     """Transitions per published batch."""
+    n_step: int = 1
+    """Decisions per return in a transition (n-step SMDP returns, as in Ape-X): 1 is SPEC section 3's
+    one-step target; larger spans carry exposure penalties back faster, at the bias of epsilon's actions."""
     max_buffered: int = 20_000
     """Transitions kept while the learner is away; the oldest beyond this are dropped and counted."""
     evaluator: bool = False
@@ -701,7 +704,7 @@ _FIELD_RULES: dict[type, dict[str, Any]] = {
         "episodes": _at_least(1), "map_seed_start": _at_least(0), "episode_seed": _at_least(0), "num": _at_least(1),
         "train_map_seeds": _span(0, strict=True), "train_obstacles": _span(0), "train_enemies": _span(0),
         "epsilon_start": _fraction, "epsilon_end": _fraction, "epsilon_decay": _at_least(0),
-        "epsilon_offset": _at_least(0), "publish_batch": _at_least(1), "max_buffered": _at_least(1),
+        "epsilon_offset": _at_least(0), "publish_batch": _at_least(1), "n_step": _at_least(1), "max_buffered": _at_least(1),
         "eval_maps": _span(0, strict=True), "eval_minutes": _positive,
     },
     LearnerConfig: {

@@ -5,7 +5,11 @@ from __future__ import annotations
 import pytest
 
 from actors.ablation import ROWS, AblationConfig, run, summary
-from common.config import ConfigError, EnvConfig
+from common.checkpoint import save_checkpoint
+from common.config import ConfigError, EnvConfig, ModelConfig, paper_env
+from common.features import feature_names
+from common.model import DTQN, model_to_dict
+from common.pipeline import pipeline_record
 
 
 def test_rows_change_one_thing_each_against_their_anchor():
@@ -34,3 +38,36 @@ def test_a_tiny_ablation_runs_real_evaluations_and_tabulates_them(tmp_path):
         run(AblationConfig(out=str(tmp_path), rows=("nope",)))
     with pytest.raises(ConfigError, match="checkpoint"):
         run(AblationConfig(out=str(tmp_path), checkpoint=("lstm=x.pt",)))
+
+
+def untrained_checkpoint(path, env: EnvConfig):
+    """A real DTQN checkpoint (untrained weights) recording the pipeline `env`."""
+    schema = env.candidates.features
+    model_cfg = ModelConfig(features=schema, n_features=len(feature_names(schema)))
+    state = {"dqn": {"model": model_to_dict(model_cfg), "online": DTQN(model_cfg).state_dict()}, "pipeline": pipeline_record(env)}
+    save_checkpoint(path, state)
+    return str(path)
+
+
+def test_a_checkpoint_of_another_pipeline_is_refused_before_anything_runs(tmp_path):
+    paper = untrained_checkpoint(tmp_path / "paper.pt", paper_env(EnvConfig()))
+    with pytest.raises(ConfigError, match="another pipeline"):
+        run(AblationConfig(out=str(tmp_path / "out"), checkpoint=(f"default={paper}",)))
+    assert not (tmp_path / "out").exists()
+    with pytest.raises(ConfigError, match="not a readable checkpoint|no checkpoint"):
+        run(AblationConfig(out=str(tmp_path / "out"), checkpoint=(f"default={tmp_path / 'missing.pt'}",)))
+
+
+def test_rows_of_one_pipeline_share_goal_and_oracle(tmp_path, monkeypatch):
+    ckpt = untrained_checkpoint(tmp_path / "default.pt", EnvConfig())
+    twin = ("twin", "the default again, another network", lambda e: e, "haven")
+    monkeypatch.setattr("actors.ablation.ROWS", (*ROWS, twin))
+    cfg = AblationConfig(
+        out=str(tmp_path), maps=(0, 1), episodes=1, rows=("default", "twin"), workers=1, oracle_lookahead=4,
+        checkpoint=(f"twin={ckpt}",),
+    )  # fmt: skip
+    (_, _, default), (_, _, twin_row) = run(cfg)
+    assert set(default) == {"goal", "oracle"} and set(twin_row) == {"goal", "oracle", "haven"}
+    assert twin_row["oracle"] is default["oracle"]  # measured once
+    assert not (tmp_path / "twin" / "episodes-oracle.csv").exists()
+    assert (tmp_path / "twin" / "episodes-haven.csv").exists()
