@@ -34,17 +34,22 @@ def _candidates(env: EnvConfig, **changes) -> EnvConfig:
     return dataclasses.replace(env, candidates=dataclasses.replace(env.candidates, **changes))
 
 
-COVER = {"generator": "cover", "max_candidates": EnvConfig().candidates.max_candidates}
-PAPER_CANDIDATES = {"generator": "paper", "max_candidates": 9}
+def _reward(env: EnvConfig, **changes) -> EnvConfig:
+    return dataclasses.replace(env, reward=dataclasses.replace(env.reward, **changes))
+
+
+COVER = {"generator": "cover", "max_candidates": 15}
 ROWS: tuple[tuple[str, str, Callable[[EnvConfig], EnvConfig], str], ...] = (
     ("paper", "the paper's configuration (SPEC sections 2-3)", paper_env, "haven-paper"),
     ("paper+hiding", "paper, with the hiding tracker", lambda e: dataclasses.replace(paper_env(e), tracker="hiding"), ""),
     ("paper+cover", "paper, with the cover candidates", lambda e: _candidates(paper_env(e), **COVER), ""),
     ("paper+H8", "paper, with H = 8", lambda e: _candidates(paper_env(e), decision_steps=8), ""),
-    ("default", "the default (all changes)", lambda e: e, "haven"),
+    ("default", "the default (hiding tracker, H = 8, exposure features, goal shaping; the paper's candidates)", lambda e: e, "haven"),
     ("default-pf", "default, with the potential field", lambda e: dataclasses.replace(e, tracker="pf"), ""),
-    ("default-paper-candidates", "default, with the paper's candidates", lambda e: _candidates(e, **PAPER_CANDIDATES), ""),
+    ("default+cover", "default, with the cover candidates (C = 15)", lambda e: _candidates(e, **COVER), "haven"),
     ("default-H20", "default, with H = 20", lambda e: _candidates(e, decision_steps=20), ""),
+    ("default+exposed6", "default, exposure and contact penalties x3 (w_exposed 6, w_collision 15)", lambda e: _reward(e, w_exposed=6.0, w_collision=15.0), "haven"),
+    ("default+3step", "default, trained with 3-step returns (--actor.n-step 3)", lambda e: e, "haven"),
 )  # fmt: skip
 """(directory, description, the row's env from the default one, the trained method of that pipeline)."""
 
@@ -96,8 +101,10 @@ def run(cfg: AblationConfig) -> list[tuple[str, str, dict[str, MethodSummary]]]:
     results = []
     for name, description, make_env, method in rows:
         env = make_env(EnvConfig())
-        # Rows that differ only in training (same pipeline) share one measurement of goal and the oracle.
-        same = next((found for pipeline, found in measured if pipeline == env), None)
+        # Neither goal nor the oracle reads the reward, so rows that differ only in it or in training options
+        # share one measurement of the two.
+        acting = dataclasses.replace(env, reward=EnvConfig().reward)
+        same = next((found for pipeline, found in measured if pipeline == acting), None)
         methods = ([] if same else ["goal", "oracle"]) + ([method] if name in trained else [])
         by_method = dict(same or {})
         print(f"== {name}: {description}", flush=True)
@@ -110,7 +117,7 @@ def run(cfg: AblationConfig) -> list[tuple[str, str, dict[str, MethodSummary]]]:
             )  # fmt: skip
             by_method.update({s.method: s for s in evaluate(eval_cfg).summaries})
         if same is None:
-            measured.append((env, {m: by_method[m] for m in ("goal", "oracle")}))
+            measured.append((acting, {m: by_method[m] for m in ("goal", "oracle")}))
         results.append((name, description, by_method))
     return results
 

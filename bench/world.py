@@ -7,8 +7,8 @@ Loops (each on evaluation-style maps, fixed seeds, resets included; exposure is 
   enemies, exposure, metrics: what every method pays);
 - pf-fov: the PF + predicted-FoV baseline (the world plus HAVEN's controller every step);
 - hiding: the world plus the default's hiding tracker (actors/tracker.py) every step, aimed at the goal;
-- env: `HavenNavEnv` in the default pipeline (hiding tracker; cover candidates, exposure features and history
-  every H = 8 steps) and in the paper's (potential field; visibility polygons, candidates, features and
+- env: `HavenNavEnv` in the default pipeline (hiding tracker; the paper's candidates, exposure features and
+  history every H = 8 steps) and in the paper's (potential field; visibility polygons, candidates, features and
   history every H = 20 steps), always choosing the goal, and choosing uniformly among the valid candidates
   (what a training actor at epsilon 1 does).
 Each figure is the best of --repeats runs, as CPU time of this process (`time.process_time`, robust to other

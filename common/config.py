@@ -79,15 +79,15 @@ class WorldConfig:
 class CandidateConfig:
     """Candidate subgoals, masking and history (SPEC section 2)."""
 
-    generator: str = "cover"
-    """Candidate generator: 'cover' (the default: the goal, cover points around the nearest obstacles, a ring
-    of free-space points; decisions last H steps) or 'paper' (obstacle centroids + goal, SPEC section 2); see
-    common/candidates.py."""
+    generator: str = "paper"
+    """Candidate generator: 'paper' (obstacle centroids + goal, SPEC section 2; the default, as the cover
+    points buy nothing over it with the hiding tracker, docs/method.md) or 'cover' (the goal, the least-seen
+    point around each of the nearest obstacles, a ring of free-space points); see common/candidates.py."""
     features: str = "exposure"
     """Feature schema: 'exposure' (the default: the SPEC's 16 plus predicted path and cover exposure, cone
     margin, enemy facing, distance to goal) or 'paper' (the SPEC's 16); see common/features.py."""
-    max_candidates: int = 15
-    """C: candidates per decision, padded with a validity mask (paper: 9)."""
+    max_candidates: int = 9
+    """C: candidates per decision, padded with a validity mask (the paper's 9; 15 suits 'cover')."""
     history: int = 3
     """k: decisions of memory per candidate sequence (k = 1 is the memory-less ablation)."""
     history_mode: str = "chosen"

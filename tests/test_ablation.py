@@ -21,7 +21,9 @@ def test_rows_change_one_thing_each_against_their_anchor():
     assert envs["paper+cover"].candidates.generator == "cover" and envs["paper+cover"].tracker == "pf"
     assert envs["paper+H8"].candidates.decision_steps == 8 and envs["paper+H8"].tracker == "pf"
     assert envs["default-pf"].tracker == "pf" and envs["default-pf"].candidates == default.candidates
-    assert envs["default-paper-candidates"].candidates.generator == "paper"
+    assert envs["default+cover"].candidates.generator == "cover" and envs["default+cover"].tracker == "hiding"
+    assert envs["default+exposed6"].reward.w_exposed == 6.0 and envs["default+exposed6"].candidates == default.candidates
+    assert envs["default+3step"] == default  # a training option: same pipeline, another network
     assert envs["default-H20"].candidates.decision_steps == 20
 
 

@@ -20,7 +20,7 @@ from common.features import EXPOSURE_FEATURE_NAMES, candidate_features, exposure
 from common.geometry import EnemyState, Obstacles
 from common.pipeline import env_from_record, pipeline_record
 
-CFG = EnvConfig().candidates
+CFG = dataclasses.replace(EnvConfig().candidates, generator="cover", max_candidates=15)
 BOUNDS = (-5.0, -5.0, 15.0, 15.0)
 RADIUS = 0.3
 
@@ -286,4 +286,4 @@ def test_paper_configuration_is_sections_two_and_three():
     obs, _ = HavenNavEnv(paper).reset(options={"map_seed": 0, "episode_seed": 0})
     assert obs["obs"].shape == (9, 3, 16)
     obs, _ = HavenNavEnv().reset(options={"map_seed": 0, "episode_seed": 0})
-    assert obs["obs"].shape == (15, 3, 21)
+    assert obs["obs"].shape == (9, 3, 21)
