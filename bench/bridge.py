@@ -35,7 +35,8 @@ import torch  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from actors.bridge.loop import BridgeConfig, BridgePlanner, make_selector  # noqa: E402
+from actors.bridge.config import BridgeConfig  # noqa: E402
+from actors.bridge.planner import BridgePlanner, make_selector  # noqa: E402
 from actors.policies.goal import GoalPolicy  # noqa: E402
 from actors.bridge.sim_robot import SimRobot, SimRobotConfig, drive_in_process, run_bridged_episode  # noqa: E402
 from actors.env import HavenNavEnv  # noqa: E402

@@ -18,15 +18,10 @@ import torch
 import zenoh
 
 from actors.bridge import ros_msgs
-from actors.bridge.loop import (
-    Bridge,
-    BridgeConfig,
-    BridgePlanner,
-    decode_enemies,
-    encode_enemies,
-    make_selector,
-    ros_topic_key,
-)
+from actors.bridge.config import BridgeConfig, ros_topic_key
+from actors.bridge.enemies import decode_enemies, encode_enemies
+from actors.bridge.planner import BridgePlanner, make_selector
+from actors.bridge.zenoh_io import Bridge
 from actors.bridge.polygen import sample_prism_cloud
 from actors.bridge.sim_robot import (
     LidarConfig,
@@ -80,6 +75,17 @@ def goal_bridge(**overrides) -> BridgeConfig:
 
 
 # ------------------------------------------------------------------------------------------- end to end
+
+
+def test_public_names_are_importable_from_the_package() -> None:
+    import actors.bridge
+    from actors.bridge import config, enemies, planner, zenoh_io
+
+    modules = {"config": config, "enemies": enemies, "planner": planner, "zenoh_io": zenoh_io}
+    for name in actors.bridge.__all__:
+        assert getattr(actors.bridge, name) is getattr(modules[actors.bridge._MODULE_OF[name]], name)
+    with pytest.raises(AttributeError):
+        actors.bridge.no_such_name  # noqa: B018
 
 
 def test_sim_robot_and_bridge_reach_the_goal_over_zenoh_on_custom_keys(sessions) -> None:
@@ -352,10 +358,10 @@ class SteppedClock:
 
 
 def test_enemies_are_forgotten_after_their_timeout(sessions, monkeypatch) -> None:
-    import actors.bridge.loop as loop
+    import actors.bridge.zenoh_io as zenoh_io
 
     clock = SteppedClock()
-    monkeypatch.setattr(loop, "time", clock)
+    monkeypatch.setattr(zenoh_io, "time", clock)
     robot_session, bridge_session = sessions
     bridge = Bridge(goal_bridge(enemies_timeout=0.5), bridge_session)
     try:

@@ -1,7 +1,7 @@
 """`python -m actors.bridge` (and `python -m actors --bridge ros2 ...`): the 3D-transfer bridge.
 
 Connects to a robot's (or a Unity scene's) zenoh-bridge-ros2dds at --endpoint and drives it: PointCloud2 +
-Odometry in, Twist out (see actors/bridge/loop.py and docs/3d-transfer.md). With --sim the simulated robot
+Odometry in, Twist out (see actors/bridge/ and docs/3d-transfer.md). With --sim the simulated robot
 of actors/bridge/sim_robot.py runs in this process too, listening on --endpoint, so one command shows the
 whole loop. Ctrl-C or SIGTERM stops the robot (zero twist) and exits.
 """
@@ -14,7 +14,9 @@ import signal
 import sys
 import threading
 
-from actors.bridge.loop import Bridge, BridgeConfig, make_selector
+from actors.bridge.config import BridgeConfig
+from actors.bridge.planner import make_selector
+from actors.bridge.zenoh_io import Bridge
 from actors.bridge.sim_robot import SimRobotConfig, open_robot_session, run_sim_robot, sim_for_bridge
 from common.config import ZenohConfig
 

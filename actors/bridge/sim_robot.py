@@ -3,7 +3,7 @@
 ``python -m actors.bridge.sim_robot --map-seed 3`` plays the part of a robot behind ``zenoh-bridge-ros2dds``:
 it listens on ``--endpoint``, publishes what a real robot would (CDR ``sensor_msgs/PointCloud2``,
 ``nav_msgs/Odometry``, a ``geometry_msgs/PoseStamped`` goal) plus the enemies message of
-:mod:`actors.bridge.loop`, and drives by the ``geometry_msgs/Twist`` commands it receives. At the end of the
+:mod:`actors.bridge.enemies`, and drives by the ``geometry_msgs/Twist`` commands it receives. At the end of the
 episode it publishes its metrics (SPEC section 5) on ``result_key``.
 
 The world is ``actors.world.World`` (map seed, episode seed), so enemies, collisions, exposure and every
@@ -52,19 +52,10 @@ import zenoh
 
 from actors.bridge import ros_msgs
 from actors.bridge.command import wrap_angle
-from actors.bridge.loop import (
-    Bridge,
-    BridgeConfig,
-    BridgePlanner,
-    Selector,
-    decode_enemies,
-    encode_enemies,
-    enemies_in_map,
-    enemy_defaults,
-    odometry_in_map,
-    ros_topic_key,
-    validate_key,
-)
+from actors.bridge.config import BridgeConfig, ros_topic_key, validate_key
+from actors.bridge.enemies import decode_enemies, encode_enemies, enemy_defaults
+from actors.bridge.planner import BridgePlanner, Selector, enemies_in_map, odometry_in_map
+from actors.bridge.zenoh_io import Bridge
 from actors.world import StepResult, World, WorldMap
 from common.config import WorldConfig, ZenohConfig
 from common.geometry import box_edges, cast_rays
