@@ -1,7 +1,8 @@
 """Training actors: HavenNav episodes with epsilon-greedy DTQN subgoal choice, published to the learner.
 
-One `Actor` is one world stepped decision by decision. It builds transitions with the adder, stamps them
-with the weights version it acted with, buffers a bounded amount while the learner is away (dropping and
+One `Actor` is one world stepped decision by decision. It builds transitions with the adder, stamps each
+batch with the weights version its oldest decision was taken with (the version is read when acting, so
+weights that arrive between a decision and the batch's flush do not relabel it), buffers a bounded amount while the learner is away (dropping and
 counting the oldest beyond `max_buffered`), and keeps acting with its last weights whatever happens to the
 learner. The same class serves serial mode (a `LocalLink`) and distributed runs (a `ZenohActorLink`).
 """
@@ -24,12 +25,12 @@ import numpy as np
 import torch
 
 from actors.adder import SMDPAdder
-from actors.heading_env import make_env
 from actors.policies import is_subgoal_policy, make_policy
 from actors.variable_client import VariableClient
 from common.config import ActorConfig, ConfigError, EnvConfig
+from common.link import ActorLink
 from actors.policies.haven import HavenPolicy
-from actors.rollout import run_episode
+from actors.rollout import make_env, run_episode
 from common.wire import TransitionBatch, encode_episode, encode_transitions
 
 log = logging.getLogger(__name__)
@@ -82,7 +83,7 @@ def episode_summary(
 
 
 class Actor:
-    def __init__(self, cfg: ActorConfig, index: int, link, actor_id: str | None = None):
+    def __init__(self, cfg: ActorConfig, index: int, link: ActorLink, actor_id: str | None = None):
         self.cfg = cfg
         self.index = index
         self.link = link
@@ -102,7 +103,9 @@ class Actor:
         self.published = 0
         self._obs = None
         self._info = None
-        self._version_in_batch = 0
+        self._acted_versions: deque[int] = deque()
+        """The weights version of each decision given to the adder and not yet flushed, oldest first (the
+        adder turns every decision into one transition, in order)."""
 
     # -- acting ---------------------------------------------------------------------------------------
     def _new_episode(self) -> None:
@@ -128,6 +131,7 @@ class Actor:
             self._new_episode()
         obs, info = self._obs, self._info
         action, eps = self._choose(obs, info)
+        self._acted_versions.append(max(self.client.version, 0))
         next_obs, ret, terminated, truncated, info = self.env.step(action)
         self.adder.add(obs, action, ret, info["discount"], next_obs, terminated, truncated)
         self.decisions += 1
@@ -144,11 +148,12 @@ class Actor:
 
     def _flush_adder(self) -> None:
         batch = self.adder.pop(self.client.model)
+        versions = [self._acted_versions.popleft() for _ in range(len(batch["action"]))]
         tb = TransitionBatch(
             actor=self.actor_id,
             incarnation=self.incarnation,
             seq=self.seq,
-            policy_version=max(self.client.version, 0),
+            policy_version=versions[0],
             **batch,
         )
         self.seq += 1
@@ -185,7 +190,7 @@ class Evaluator:
     """Greedy episodes on the validation maps with the newest weights, published like training episodes
     (epsilon 0): the learner's periodic held-out evaluation, off the learner's hot path."""
 
-    def __init__(self, cfg: ActorConfig, link, actor_id: str):
+    def __init__(self, cfg: ActorConfig, link: ActorLink, actor_id: str):
         self.cfg = cfg
         self.link = link
         self.actor_id = actor_id

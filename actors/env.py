@@ -3,7 +3,8 @@
 The action is a candidate index (Discrete(C) with a validity mask in the observation and in
 `info["action_mask"]`); the env then tracks that subgoal with a low-level tracker (the hiding tracker by
 default, the potential field in the paper configuration) for up to H low-level steps, until the subgoal is
-reached (paper generator only), the goal is reached or the episode ends. The reward is the decision's SMDP return R = sum_j gamma^j r_j, and `info["discount"]` is
+reached (paper generator only), the goal is reached or the episode ends (one `actors.smdp.smdp_step`). The
+reward is the decision's SMDP return R = sum_j gamma^j r_j, and `info["discount"]` is
 gamma^tau, which is what a Q-learner bootstraps with. `info["rewards"]` has each reward term summed over the
 decision (undiscounted, like highway-env), `info["cost"]` the exposure seconds (Safety-Gymnasium convention).
 """
@@ -12,7 +13,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -20,8 +20,9 @@ import numpy as np
 from gymnasium import spaces
 
 from actors.controller import PotentialFieldController
+from actors.smdp import Hold, smdp_step
 from actors.tracker import HidingTracker
-from actors.world import World
+from actors.world import StepResult, World
 from common.candidates import Candidates, make_candidates, subgoal_reached
 from common.config import TRACKERS, EnvConfig
 from common.features import History, candidate_features, feature_names
@@ -30,7 +31,6 @@ from common.features import History, candidate_features, feature_names
 Tracker = Callable[[World, np.ndarray], np.ndarray]
 #: Every raw feature is a position, speed, distance or count inside the 20 x 20 m workspace.
 FEATURE_BOUND = 50.0
-REWARD_TERMS = ("progress", "goal_progress", "exposed", "collision", "time", "subgoal", "goal", "timeout")
 
 
 def episode_seeds(rng: np.random.Generator, map_seeds: Sequence[int] | None, options: dict[str, Any] | None) -> tuple[int, int]:
@@ -154,11 +154,11 @@ class HavenNavEnv(gym.Env):
         action: int,
         steps: int | None = None,
         tracker: Tracker | None = None,
-    ) -> "Hold":
+    ) -> Hold:
         """Track this decision's candidate `action` in `world` for up to `steps` (default H) low-level steps,
         until the subgoal is reached (SPEC section 2's rule, `subgoal_reached`) or the episode ends, and
-        return what happened with the reward. The env's own step runs it on its world and tracker; the
-        oracle on clones of both (`tracker` replaces the env's).
+        return what happened with the reward (one `actors.smdp.smdp_step`). The env's own step runs it on its
+        world and tracker; the oracle on clones of both (`tracker` replaces the env's).
         """
         cc, rc = self.config.candidates, self.config.reward
         cands = self.cands
@@ -171,17 +171,11 @@ class HavenNavEnv(gym.Env):
         paper = rc.shaping == "paper"
         x0, y0, x1, y1 = world.cfg.bounds
         reach = math.hypot(x1 - x0, y1 - y0)  # D: no goal distance exceeds it, so Phi >= 0
-        limit = cc.decision_steps if steps is None else steps
-        # Reward terms as plain floats (this loop runs every low-level step); r sums them in REWARD_TERMS order.
-        progress = goal_progress = exposed = collision = time = subgoal = goal = timeout = 0.0
-        ret, disc, tau = 0.0, 1.0, 0
         x, y = world.xy
         d_sub, d_goal = math.hypot(x - tx, y - ty), math.hypot(x - gx, y - gy)
-        exposed_steps = 0
-        result = None
-        while tau < limit:
-            result = world.step(self.track(world, controller, aim, cover, tracker))
-            tau += 1
+
+        def shaping(result: StepResult) -> tuple[float, float, float, bool]:
+            nonlocal d_sub, d_goal
             x, y = world.xy
             new_sub, new_goal = math.hypot(x - tx, y - ty), math.hypot(x - gx, y - gy)
             if paper:
@@ -190,32 +184,13 @@ class HavenNavEnv(gym.Env):
             else:  # gamma Phi(s') - Phi(s), Phi = w (D - d_goal)
                 r_progress = 0.0
                 r_goal_progress = rc.w_potential * ((rc.gamma - 1.0) * reach + d_goal - rc.gamma * new_goal)
-            r_exposed = -rc.w_exposed * result.seen
-            r_collision = -rc.w_collision * result.collision
-            r_time = -rc.w_time
             d_sub, d_goal = new_sub, new_goal
-            exposed_steps += result.seen
             reached_sub = subgoal_reached(cc, cands, action, (x, y))
             r_subgoal = rc.b_subgoal if paper and reached_sub and not result.reached_goal else 0.0
-            r_goal = rc.b_goal if result.reached_goal else 0.0
-            r_timeout = rc.p_fail if result.truncated else 0.0
-            r = r_progress + r_goal_progress + r_exposed + r_collision + r_time + r_subgoal + r_goal + r_timeout
-            progress += r_progress
-            goal_progress += r_goal_progress
-            exposed += r_exposed
-            collision += r_collision
-            time += r_time
-            subgoal += r_subgoal
-            goal += r_goal
-            timeout += r_timeout
-            ret += disc * r
-            disc *= rc.gamma
-            if world.done or reached_sub:
-                break
-        terms = dict(zip(REWARD_TERMS, (progress, goal_progress, exposed, collision, time, subgoal, goal, timeout)))
-        terminated = bool(result.terminated) if result else False
-        truncated = bool(result.truncated) if result else False
-        return Hold(ret, disc, tau, exposed_steps, terms, terminated, truncated)
+            return r_progress, r_goal_progress, r_subgoal, reached_sub
+
+        limit = cc.decision_steps if steps is None else steps
+        return smdp_step(world, rc, lambda: self.track(world, controller, aim, cover, tracker), shaping, limit)
 
     def track(
         self,
@@ -265,21 +240,3 @@ class HavenNavEnv(gym.Env):
 
     def episode_metrics(self) -> dict[str, float]:
         return episode_metrics(self.world, self.episode_return, self.decisions)
-
-
-@dataclass(frozen=True)
-class Hold:
-    """What one decision's hold did (`HavenNavEnv.hold`)."""
-
-    ret: float
-    """SMDP return sum_j gamma^j r_j."""
-    discount: float
-    """gamma^tau."""
-    steps: int
-    """tau, the low-level steps taken."""
-    exposed_steps: int
-    terms: dict[str, float]
-    """Each reward term summed over the hold (undiscounted)."""
-    terminated: bool
-    truncated: bool
-

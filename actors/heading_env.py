@@ -29,9 +29,7 @@ Reward per low-level step: HavenNav's terms with the goal as the standing subgoa
 w_goal_progress both on goal progress d_{t-1}^goal - d_t^goal (HavenNav's reward when the goal is the chosen
 subgoal), -w_exposed 1[seen], -w_collision 1[contact], -w_time, b_goal on success, p_fail on timeout; no
 b_subgoal (there are no subgoals). The step's reward is the SMDP return over the held steps and
-`info["discount"]` is gamma^tau, exactly as in HavenNav.
-
-`make_env(policy, config)` builds the env a learned method trains in; the training actors call it.
+`info["discount"]` is gamma^tau, exactly as in HavenNav (the same `actors.smdp.smdp_step`).
 """
 
 from __future__ import annotations
@@ -44,9 +42,10 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from actors.env import FEATURE_BOUND, REWARD_TERMS, HavenNavEnv, episode_metrics, episode_seeds
-from actors.world import World
-from common.config import EnvConfig, method_env
+from actors.env import FEATURE_BOUND, episode_metrics, episode_seeds
+from actors.smdp import smdp_step
+from actors.world import StepResult, World
+from common.config import EnvConfig
 from common.features import N_FEATURES, NO_ENEMY_DISTANCE, History
 from common.geometry import EnemyState, Obstacles, cast_rays, seen_by
 from common.lstm_model import HEADING_ANGLES, HEADING_DIRECTIONS, N_HEADING_BINS
@@ -226,46 +225,31 @@ class HeadingNavEnv(gym.Env):
         gx, gy = world.goal.tolist()
         x, y = world.xy
         d_goal = math.hypot(x - gx, y - gy)
-        terms = dict.fromkeys(REWARD_TERMS, 0.0)
-        ret, disc, tau, exposed_steps = 0.0, 1.0, 0, 0
-        result = None
-        while tau < self.hold_steps:
-            result = world.step(u)
-            tau += 1
+
+        def shaping(result: StepResult) -> tuple[float, float, float, bool]:
+            nonlocal d_goal
             x, y = world.xy
             new_goal = math.hypot(x - gx, y - gy)
-            step_terms = {
-                "progress": rc.w_progress * (d_goal - new_goal),
-                "goal_progress": rc.w_goal_progress * (d_goal - new_goal),
-                "exposed": -rc.w_exposed * result.seen,
-                "collision": -rc.w_collision * result.collision,
-                "time": -rc.w_time,
-                "goal": rc.b_goal if result.reached_goal else 0.0,
-                "timeout": rc.p_fail if result.truncated else 0.0,
-            }
+            terms = rc.w_progress * (d_goal - new_goal), rc.w_goal_progress * (d_goal - new_goal), 0.0, False
             d_goal = new_goal
-            exposed_steps += result.seen
-            r = sum(step_terms.values())
-            for name, value in step_terms.items():
-                terms[name] += value
-            ret += disc * r
-            disc *= rc.gamma
-            if world.done:
-                break
+            return terms
+
+        hold = smdp_step(world, rc, lambda: u, shaping, self.hold_steps)
+        terms = hold.terms
         self.episode_return += sum(terms.values())
         obs = self.observer.observe(world)
         info = self._info()
         info.update(
-            discount=disc,
-            tau=tau,
+            discount=hold.discount,
+            tau=hold.steps,
             rewards=terms,
-            cost=exposed_steps * world.cfg.dt,
+            cost=hold.exposed_steps * world.cfg.dt,
             invalid_action=invalid,
             is_success=bool(world.success),
         )
-        if result.terminated or result.truncated:
+        if hold.terminated or hold.truncated:
             info["episode_metrics"] = self.episode_metrics()
-        return obs, float(ret), bool(result.terminated), bool(result.truncated), info
+        return obs, float(hold.ret), hold.terminated, hold.truncated, info
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -284,21 +268,3 @@ class HeadingNavEnv(gym.Env):
 
     def episode_metrics(self) -> dict[str, float]:
         return episode_metrics(self.world, self.episode_return, self.decisions)
-
-
-def make_env(policy: str, config: EnvConfig, map_seeds: Sequence[int] | None = None) -> gym.Env:
-    """The env a learned method trains in, by its registry name.
-
-    lstm: HeadingNavEnv. lstm-mpc: HavenNavEnv whose subgoals the MPPI tracker drives. haven-paper: HavenNavEnv
-    in the paper configuration (common.config.paper_env). haven, haven-k1 (and any other name): HavenNavEnv
-    as `config` says (the default pipeline). The history length k is config.candidates.history.
-    """
-    config = method_env(policy, config)
-    if policy == "lstm":
-        return HeadingNavEnv(config, map_seeds)
-    if policy == "lstm-mpc":
-        from actors.policies.mppi import MPPITracker
-
-        return HavenNavEnv(config, map_seeds, tracker=MPPITracker())
-    return HavenNavEnv(config, map_seeds)
-

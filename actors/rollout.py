@@ -1,15 +1,41 @@
-"""Run one episode of any method on a (map seed, episode seed) and return its metrics."""
+"""Which env each method runs in, and one episode of any method.
+
+- `make_env`: the env a learned method trains in (the training actors build theirs with it).
+- `policy_env`: the env config a subgoal policy is evaluated in (its checkpoint's pipeline).
+- `run_episode`: one episode of any method on a (map seed, episode seed), and its metrics.
+"""
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
+
 from actors.env import HavenNavEnv
+from actors.heading_env import HeadingNavEnv
 from actors.policies.base import run_low_level
 from actors.world import World
-from common.config import EnvConfig
+from common.config import EnvConfig, method_env
+
+
+def make_env(policy: str, config: EnvConfig, map_seeds: Sequence[int] | None = None) -> gym.Env:
+    """The env a learned method trains in, by its registry name.
+
+    lstm: HeadingNavEnv. lstm-mpc: HavenNavEnv whose subgoals the MPPI tracker drives. haven-paper: HavenNavEnv
+    in the paper configuration (common.config.paper_env). haven, haven-k1 (and any other name): HavenNavEnv
+    as `config` says (the default pipeline). The history length k is config.candidates.history.
+    """
+    config = method_env(policy, config)
+    if policy == "lstm":
+        return HeadingNavEnv(config, map_seeds)
+    if policy == "lstm-mpc":
+        from actors.policies.mppi import MPPITracker
+
+        return HavenNavEnv(config, map_seeds, tracker=MPPITracker())
+    return HavenNavEnv(config, map_seeds)
 
 
 def policy_env(policy: Any, env_cfg: EnvConfig) -> EnvConfig:

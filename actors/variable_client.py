@@ -9,15 +9,16 @@ import logging
 
 from torch import nn
 
-from common.lstm_model import build_model
+from common.link import ActorLink
 from common.model import model_from_dict
+from common.networks import build_model
 from common.wire import WireError, decode_weights
 
 log = logging.getLogger(__name__)
 
 
 class VariableClient:
-    def __init__(self, link, history: int):
+    def __init__(self, link: ActorLink, history: int):
         self.link = link
         self.history = history
         self.model: nn.Module | None = None

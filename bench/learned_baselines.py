@@ -7,21 +7,18 @@ HavenNav (random actions), and the offline CQL update rate.
 
 from __future__ import annotations
 
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from actors.env import HavenNavEnv  # noqa: E402
-from actors.heading_env import HeadingNavEnv  # noqa: E402
-from common.config import DQNConfig, EnvConfig, ModelConfig  # noqa: E402
-from common.lstm_model import EnCoMPQNetwork, build_model  # noqa: E402
-from learner import cql  # noqa: E402
-from learner.dqn import DoubleDQN  # noqa: E402
+from actors.env import HavenNavEnv
+from actors.heading_env import HeadingNavEnv
+from common.config import DQNConfig, EnvConfig, ModelConfig
+from common.lstm_model import EnCoMPQNetwork
+from common.networks import build_model
+from learner import cql
+from learner.dqn import DoubleDQN
 
 
 def per_call(fn, n: int) -> float:

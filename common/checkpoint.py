@@ -7,28 +7,18 @@ nothing in a checkpoint is unpickled as code.
 
 from __future__ import annotations
 
-import zipfile
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from common.files import atomic_write
+from common.files import atomic_write, verify_zip
 
 FORMAT = "haven-checkpoint-v1"
 
 
 class CheckpointError(ValueError):
     """A checkpoint that is missing, truncated, corrupt or of another format."""
-
-
-def verify_zip(source) -> None:
-    """torch files are zip archives, but torch.load does not check their CRCs: a flipped bit would load
-    silently. Raises ValueError (or zipfile.BadZipFile) on any damaged member."""
-    with zipfile.ZipFile(source) as archive:
-        bad = archive.testzip()
-    if bad is not None:
-        raise ValueError(f"damaged member {bad}")
 
 
 def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
@@ -48,13 +38,3 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not a {FORMAT} file")
     return state
-
-
-def load_dtqn(path: str | Path):
-    """The online DTQN of a learner checkpoint, rebuilt from the hyperparameters it carries, in eval mode."""
-    from common.lstm_model import load_q_network
-
-    model = load_q_network(path)
-    if model.cfg.arch != "dtqn":
-        raise CheckpointError(f"{path} holds a {model.cfg.arch!r} network, not a DTQN")
-    return model

@@ -377,7 +377,7 @@ class ActorConfig:
 
     policy: str = "haven"
     """Method: haven, haven-k1, lstm, lstm-mpc, encomp, pf-fov, vfh, dwa, greedy, mppi (see actors/policies).
-    Training actors build the env this method trains in (actors.heading_env.make_env)."""
+    Training actors build the env this method trains in (actors.rollout.make_env)."""
     checkpoint: str = ""
     """Local run: trained weights (a learner checkpoint or weights file), needed by a learned policy."""
     train: bool = False
@@ -653,7 +653,7 @@ def _box(v: tuple) -> str | None:
 
 
 def _methods() -> tuple[str, ...]:
-    from actors.policies import METHODS  # the registry itself, so a new method needs no change here
+    from common.methods import METHODS  # the registry itself, so a new method needs no change here
 
     return METHODS
 

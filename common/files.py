@@ -1,11 +1,12 @@
-"""Atomic file writes: readers see the old file or the new one, never a torn one, and a crash mid-write
-leaves the previous file in place."""
+"""File helpers: atomic writes (readers see the old file or the new one, never a torn one, and a crash
+mid-write leaves the previous file in place), writability checks, and the integrity check of zip archives."""
 
 from __future__ import annotations
 
 import contextlib
 import os
 import tempfile
+import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
@@ -31,6 +32,15 @@ def atomic_write(path: str | Path, mode: str = "wb") -> Iterator[IO]:
 def atomic_write_text(path: str | Path, text: str) -> None:
     with atomic_write(path, "w") as f:
         f.write(text)
+
+
+def verify_zip(source) -> None:
+    """torch files are zip archives, but torch.load does not check their CRCs: a flipped bit would load
+    silently. Raises ValueError (or zipfile.BadZipFile) on any damaged member."""
+    with zipfile.ZipFile(source) as archive:
+        bad = archive.testzip()
+    if bad is not None:
+        raise ValueError(f"damaged member {bad}")
 
 
 def check_writable_dir(directory: str | Path, what: str) -> Path:

@@ -3,19 +3,63 @@
 Both ends carry the same wire-protocol bytes either way, so serial mode exercises the very codec and
 validation path of a distributed run; only the carrier differs. Every queue is bounded.
 
-Actor end: put_transitions, put_episode, take_weights (the newest weights payload, or None), learner_alive.
-Learner end: take_transitions / take_episodes (bounded drains), actor_events (joins and leaves),
-put_weights (also served to late joiners), put_stats.
+The two ends are typed by :class:`ActorLink` and :class:`LearnerLink` (structural protocols: LocalLink is
+both, ZenohActorLink and ZenohLearnerLink one each), so the learner never needs to know which carrier it
+has: its end hands over ``(actor id, payload)`` pairs, the actor id taken from the key by the Zenoh end.
 """
 
 from __future__ import annotations
 
 import threading
 from collections import deque
+from typing import Protocol
 
 import zenoh
 
 from common.wire import Keys
+
+
+class ActorLink(Protocol):
+    """The actor end of a link."""
+
+    def put_transitions(self, actor_id: str, payload: bytes) -> None:
+        """Send one encoded transition batch."""
+
+    def put_episode(self, actor_id: str, payload: bytes) -> None:
+        """Send one encoded episode summary."""
+
+    def take_weights(self) -> bytes | None:
+        """The newest weights payload since the last call, or None."""
+
+    def learner_alive(self) -> bool:
+        """Whether a learner is there to send to."""
+
+
+class LearnerLink(Protocol):
+    """The learner end of a link. Every payload comes with the id of the actor that sent it: the one it
+    gave (serial mode) or the one in its key (Zenoh); a key that names no actor gives the key itself, which
+    is no valid actor id (common.wire.validate_actor_id), so the learner drops it as 'bad_actor_id'."""
+
+    def take_transitions(self, limit: int) -> list[tuple[str, bytes]]:
+        """Up to ``limit`` (actor id, transitions payload) pairs, oldest first."""
+
+    def take_episodes(self, limit: int) -> list[tuple[str, bytes]]:
+        """Up to ``limit`` (actor id, episode payload) pairs, oldest first."""
+
+    def actor_events(self) -> list[tuple[str, bool]]:
+        """(actor id, joined) for every actor that joined (True) or left (False) since the last call."""
+
+    def put_weights(self, payload: bytes) -> None:
+        """Broadcast a weights payload (and keep it for actors that join later)."""
+
+    def put_stats(self, payload: bytes) -> None:
+        """Publish the learner's stats payload."""
+
+    @property
+    def dropped(self) -> int:
+        """Payloads dropped on overflow before the learner took them."""
+
+    def close(self) -> None: ...
 
 MAX_PENDING = 4096
 """Transition payloads (batches) a learner end holds before the oldest is dropped and counted."""
@@ -41,7 +85,7 @@ class _Mailbox:
 
 
 class _Inbox:
-    """A FIFO of (actor id or key, payload) bounded in count and bytes; overflow drops the oldest, counted."""
+    """A FIFO of (actor id, payload) bounded in count and bytes; overflow drops the oldest, counted."""
 
     def __init__(self, maxlen: int, max_bytes: int = MAX_PENDING_BYTES) -> None:
         self._items: deque[tuple[str, bytes]] = deque()
@@ -74,13 +118,13 @@ class _Inbox:
 
 
 class LocalLink:
-    """Serial mode: one actor end and one learner end in the same process."""
+    """Serial mode: one actor end and one learner end in the same process. ``announce`` plays the part of an
+    actor's liveliness token (serial mode announces its actor, so the learner counts it as alive)."""
 
     def __init__(self, max_pending: int = MAX_PENDING, max_bytes: int = MAX_PENDING_BYTES) -> None:
         self.transitions = _Inbox(max_pending, max_bytes)
         self.episodes = _Inbox(max_pending, max_bytes)
         self._weights = _Mailbox()
-        self._latest: bytes | None = None
         self._events: deque[tuple[str, bool]] = deque()
 
     # actor end
@@ -112,7 +156,6 @@ class LocalLink:
         return out
 
     def put_weights(self, payload: bytes) -> None:
-        self._latest = payload
         self._weights.put(payload)
 
     def put_stats(self, payload: bytes) -> None:
@@ -192,12 +235,20 @@ class ZenohLearnerLink:
         self._weights_pub = session.declare_publisher(keys.weights, congestion_control=zenoh.CongestionControl.DROP)
         self._stats_pub = session.declare_publisher(keys.stats_learner)
         self._subs = [
-            session.declare_subscriber(keys.transitions_all, lambda s: self.transitions.put(str(s.key_expr), s.payload.to_bytes())),
-            session.declare_subscriber(keys.episodes_all, lambda s: self.episodes.put(str(s.key_expr), s.payload.to_bytes())),
+            session.declare_subscriber(keys.transitions_all, lambda s: self.transitions.put(self._sender(s), s.payload.to_bytes())),
+            session.declare_subscriber(keys.episodes_all, lambda s: self.episodes.put(self._sender(s), s.payload.to_bytes())),
             session.liveliness().declare_subscriber(keys.alive_actor_all, self._on_actor, history=True),
         ]
         self._queryable = session.declare_queryable(keys.weights_latest, self._on_query)
         self._token = session.liveliness().declare_token(keys.alive_learner)
+
+    def _sender(self, sample: zenoh.Sample) -> str:
+        """The actor id in the sample's key; the key itself (never a valid actor id) if it names none."""
+        key = str(sample.key_expr)
+        try:
+            return self.keys.actor_from_key(key)
+        except ValueError:
+            return key
 
     def _on_actor(self, sample: zenoh.Sample) -> None:
         try:

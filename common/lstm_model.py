@@ -3,8 +3,8 @@
 - ``LSTMQNetwork``: the LSTM Q-network of the "LSTM (end-to-end)" and "LSTM HL + MPC" baselines. It has the
   DTQN's interface (``forward(obs (B, C, k, F), pad_mask (B, k)) -> q (B, C)``, a ``.cfg`` ModelConfig) and
   its fixed feature normalization (the same offset and scale buffers, travelling in every state dict), so
-  the actors, the wire, the replay and ``learner.dqn.DoubleDQN`` take it unchanged. ``build_model(cfg)``
-  builds either network from ``ModelConfig.arch``; ``load_q_network`` reads either from a learner checkpoint.
+  the actors, the wire, the replay and ``learner.dqn.DoubleDQN`` take it unchanged. ``common.networks``
+  builds either network from ``ModelConfig.arch`` and loads it from a learner checkpoint.
 - ``EnCoMPQNetwork``: the offline CQL network of the EnCoMP baseline (``learner/cql.py``), which maps the
   current candidates' features (C, F) to Q values over 8 heading bins.
 - The 8 heading directions (bin b points at b * 45 deg, counter-clockwise from +x) that the heading env,
@@ -32,22 +32,17 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
-from common.checkpoint import CheckpointError, load_checkpoint
 from common.config import ModelConfig
 from common.model import (
-    DEFAULT_FEATURE_OFFSETS, DEFAULT_FEATURE_SCALES, DTQN, check_obs_shapes, feature_normalization, model_from_dict,
+    DEFAULT_FEATURE_OFFSETS, DEFAULT_FEATURE_SCALES, check_obs_shapes, feature_normalization,
     register_feature_normalization,
 )
-
-ARCHS = ("dtqn", "lstm")
-"""Values of ``ModelConfig.arch``."""
 
 _SHARED_MIN_SEQUENCES = 32
 """Below this many candidate sequences (one observation at act time) the shared-prefix path's extra small LSTM
@@ -86,7 +81,7 @@ class LSTMQNetwork(nn.Module):
         self.cfg = cfg = cfg if cfg is not None else ModelConfig(arch="lstm")
         if cfg.arch != "lstm":
             raise ValueError(
-                f"LSTMQNetwork needs ModelConfig.arch 'lstm', got {cfg.arch!r} (build_model builds any arch)"
+                f"LSTMQNetwork needs ModelConfig.arch 'lstm', got {cfg.arch!r} (common.networks.build_model builds any arch)"
             )
         if min(cfg.n_features, cfg.history, cfg.d_model, cfg.n_layers, cfg.dim_feedforward) < 1:
             raise ValueError(f"model sizes must be positive: {cfg}")
@@ -148,28 +143,6 @@ class LSTMQNetwork(nn.Module):
         state = (h.repeat_interleave(c, dim=1), cell.repeat_interleave(c, dim=1))
         out, _ = self.lstm(last.reshape(b * c, 1, -1), state)
         return self.head(out[:, 0]).view(b, c)
-
-
-def build_model(cfg: ModelConfig) -> nn.Module:
-    """The Q-network ``cfg.arch`` names: the DTQN ('dtqn') or the LSTM Q-network ('lstm')."""
-    arch = cfg.arch
-    if arch == "dtqn":
-        return DTQN(cfg)
-    if arch == "lstm":
-        return LSTMQNetwork(cfg)
-    raise ValueError(f"unknown ModelConfig.arch {arch!r}; known: {', '.join(ARCHS)}")
-
-
-def load_q_network(path: str | Path) -> nn.Module:
-    """The online network of a learner checkpoint, of whatever arch it was trained with, in eval mode."""
-    state = load_checkpoint(path)
-    try:
-        cfg = model_from_dict(state["dqn"]["model"])
-        model = build_model(cfg)
-        model.load_state_dict(state["dqn"]["online"])
-    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-        raise CheckpointError(f"{path} holds no usable Q-network: {exc}") from None
-    return model.eval()
 
 
 # -- EnCoMP (offline CQL) ---------------------------------------------------------------------------------
@@ -249,14 +222,3 @@ def encomp_from_dict(d: Mapping[str, Any]) -> EnCoMPNetConfig:
     if set(given) != names or not all(isinstance(v, int) and not isinstance(v, bool) for v in given.values()):
         raise ValueError(f"EnCoMP network description needs integer fields {sorted(names)}, got {given}")
     return EnCoMPNetConfig(**given)
-
-
-def load_encomp(path: str | Path) -> EnCoMPQNetwork:
-    """The online EnCoMP network of a ``learner.cql`` checkpoint, in eval mode."""
-    state = load_checkpoint(path)
-    try:
-        model = EnCoMPQNetwork(encomp_from_dict(state["encomp"]["model"]))
-        model.load_state_dict(state["encomp"]["online"])
-    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-        raise CheckpointError(f"{path} holds no usable EnCoMP network: {exc}") from None
-    return model.eval()

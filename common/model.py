@@ -141,7 +141,7 @@ class DTQN(nn.Module):
         self.cfg = cfg = cfg if cfg is not None else ModelConfig()
         _validate_config(cfg)
         if cfg.arch != "dtqn":
-            raise ValueError(f"DTQN needs ModelConfig.arch 'dtqn', got {cfg.arch!r} (common.lstm_model.build_model builds any arch)")
+            raise ValueError(f"DTQN needs ModelConfig.arch 'dtqn', got {cfg.arch!r} (common.networks.build_model builds any arch)")
         offsets, scales = feature_normalization(cfg.features)
         register_feature_normalization(self, cfg.n_features, feature_offsets or offsets, feature_scales or scales)
         k = cfg.history

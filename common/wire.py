@@ -29,6 +29,7 @@ import msgpack
 import numpy as np
 
 from common.config import CandidateConfig, ModelConfig
+from common.files import verify_zip
 
 #: The default pipeline's sizes (SPEC section 7); the learner passes its own.
 DEFAULT_C, DEFAULT_F = CandidateConfig().max_candidates, ModelConfig().n_features
@@ -220,6 +221,9 @@ class ArraySpec:
 
     dtype: np.dtype
     dims: tuple[str, ...]
+    description: str = ""
+    """What one row holds (the MCAP log's schema shows it; there ``obs[c].history[j].features`` is the
+    feature vector of candidate c at history step j)."""
 
     @property
     def wire_dtype(self) -> str:
@@ -235,18 +239,18 @@ class ArraySpec:
 _F4, _I8, _U1 = np.dtype("<f4"), np.dtype("<i8"), np.dtype("|u1")
 
 ARRAY_FIELDS: dict[str, ArraySpec] = {
-    "obs": ArraySpec(_F4, ("B", "C", "k", "F")),
-    "obs_mask": ArraySpec(_U1, ("B", "C")),
-    "pad_mask": ArraySpec(_U1, ("B", "k")),
-    "action": ArraySpec(_I8, ("B",)),
-    "reward": ArraySpec(_F4, ("B",)),
-    "discount": ArraySpec(_F4, ("B",)),
-    "next_obs": ArraySpec(_F4, ("B", "C", "k", "F")),
-    "next_obs_mask": ArraySpec(_U1, ("B", "C")),
-    "next_pad_mask": ArraySpec(_U1, ("B", "k")),
-    "terminal": ArraySpec(_U1, ("B",)),
-    "truncated": ArraySpec(_U1, ("B",)),
-    "priority": ArraySpec(_F4, ("B",)),
+    "obs": ArraySpec(_F4, ("B", "C", "k", "F"), "(C, k, 16) float32: obs[c].history[j].features of candidate c"),
+    "obs_mask": ArraySpec(_U1, ("B", "C"), "(C,) uint8: validity mask of the candidates (SPEC 2)"),
+    "pad_mask": ArraySpec(_U1, ("B", "k"), "(k,) uint8: padding mask of the history steps (SPEC 2)"),
+    "action": ArraySpec(_I8, ("B",), "int64: index of the chosen candidate"),
+    "reward": ArraySpec(_F4, ("B",), "float32: SMDP return over the decision"),
+    "discount": ArraySpec(_F4, ("B",), "float32: gamma^tau"),
+    "next_obs": ArraySpec(_F4, ("B", "C", "k", "F"), "(C, k, 16) float32: features at the next decision"),
+    "next_obs_mask": ArraySpec(_U1, ("B", "C"), "(C,) uint8: candidate validity at the next decision"),
+    "next_pad_mask": ArraySpec(_U1, ("B", "k"), "(k,) uint8: history padding at the next decision"),
+    "terminal": ArraySpec(_U1, ("B",), "uint8: 1 if the episode ended in a terminal state"),
+    "truncated": ArraySpec(_U1, ("B",), "uint8: 1 if the episode was cut by the step cap"),
+    "priority": ArraySpec(_F4, ("B",), "float32: initial replay priority from the actor"),
 }
 """The transition arrays, in wire order: name -> dtype and dimension symbols (shared by replay and log)."""
 
@@ -324,6 +328,9 @@ class TransitionBatch:
         """B, the number of transitions."""
         return int(np.shape(self.action)[0])
 
+
+TRANSITION_HEADER: dict[str, type] = {"actor": str, "incarnation": str, "seq": int, "policy_version": int}
+"""The per-batch scalars of a TransitionBatch (its fields besides ARRAY_FIELDS), in wire order, and their types."""
 
 DEFAULT_MAX_ABS_REWARD = 1.0e4
 """Larger SMDP returns are absurd for the SPEC's reward scale (|R| stays below a few hundred) and dropped."""
@@ -517,6 +524,13 @@ _EPISODE_FIELDS: dict[str, str] = {
 EPISODE_FIELDS: tuple[str, ...] = tuple(_EPISODE_FIELDS)
 """The fields of an episode summary, in SPEC order."""
 
+_KIND_TYPES = {"id": str, "uint": int, "bool": bool, "probability": float, "nonneg": float, "float": float,
+               "time_to_goal": float}  # fmt: skip
+EPISODE_TYPES: dict[str, type] = {field: _KIND_TYPES[kind] for field, kind in _EPISODE_FIELDS.items()}
+"""The Python type of each episode summary field, in SPEC order."""
+EPISODE_OPTIONAL: tuple[str, ...] = tuple(field for field, kind in _EPISODE_FIELDS.items() if kind == "time_to_goal")
+"""The fields that are None exactly when the episode failed (``time_to_goal``)."""
+
 
 def _episode_value(kind: str, value: object, field: str) -> Any:
     if kind == "id":
@@ -601,8 +615,6 @@ def decode_weights(
     raises WireError("non_finite") so a diverged learner cannot poison its actors.
     """
     import torch  # lazily, as in encode_weights
-
-    from common.checkpoint import verify_zip
 
     message = _unpack(payload, max_bytes)
     version = _uint(_require(message, "version"), "version")

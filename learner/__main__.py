@@ -164,6 +164,7 @@ def run(cfg: LearnerConfig, stop: threading.Event) -> Learner:
             from actors.actor import Actor
 
             actor = Actor(dataclasses.replace(cfg.actor, seed=cfg.seed + 1), 0, link, "serial-0")
+            link.announce(actor.actor_id)  # what its liveliness token does over Zenoh: the learner counts it
         elif cfg.spawn_actors:
             spawned = SpawnedProcesses(run_dir, cfg, learner.accepted)
         where = "serial mode" if cfg.serial else (f"Zenoh config {cfg.zenoh.config_file}" if cfg.zenoh.config_file else f"listening on {cfg.zenoh.endpoint}")

@@ -1,7 +1,7 @@
 """`python -m learner.cql`: the EnCoMP baseline, offline Conservative Q-Learning from a HAVEN run's MCAP log.
 
 EnCoMP (Hossain et al. 2024) learns covert navigation offline with CQL from a cover map and a threat map.
-Here its data are the transitions a HAVEN training run logged (learner/log.py), each mapped to
+Here its data are the transitions a HAVEN training run logged (learner/log/), each mapped to
 (state, heading action, reward, next state):
 
 - state: the current candidates' features at the last history position, the (C, 16) block plus its validity
@@ -13,7 +13,7 @@ Here its data are the transitions a HAVEN training run logged (learner/log.py), 
 Loss per batch (Kumar et al. 2020, discrete CQL(H)): the Double-DQN TD loss (MSE like the paper's DTQN, or
 Huber) plus alpha * mean_s [logsumexp_a Q(s, a) - Q(s, a_logged)], which pushes down the Q values of
 headings the data never took relative to the logged one, so the greedy policy stays near the data. Target
-network by hard copy. The checkpoint (common.lstm_model.load_encomp reads it) is what
+network by hard copy. The checkpoint (common.networks.load_encomp reads it) is what
 actors/policies/encomp.py acts with.
 
 A log bigger than --max-transitions is subsampled uniformly in one pass (reservoir sampling), so memory stays
@@ -62,7 +62,7 @@ class CQLConfig:
     """`python -m learner.cql`: train the EnCoMP baseline offline from a HAVEN run's MCAP log."""
 
     log: tuple[str, ...] = ()
-    """HAVEN run directories, their log/ directories or MCAP files (learner/log.py layout)."""
+    """HAVEN run directories, their log/ directories or MCAP files (the learner/log/ layout)."""
     out: str = "runs/encomp/checkpoint.pt"
     """Checkpoint to write (atomically; a run record goes next to it)."""
     updates: int = 20_000

@@ -1,8 +1,10 @@
 """The learner: validated transitions -> prioritized replay -> Double-DQN updates -> versioned weights.
 
-One `Learner.step()` drains what the link holds (never blocking the network threads), then runs updates
-while the samples-per-insert limiter allows. The same class serves distributed runs (ZenohLearnerLink) and
-serial mode (LocalLink). Everything that must survive a restart is in `checkpoint()`.
+Each turn of the training loop (`learner.__main__.run`) calls `ingest()`, which drains what the link holds
+(never blocking the network threads), then `train()`, which runs updates while the samples-per-insert
+limiter allows, and now and then `report()` and `checkpoint()`. The link is any `common.link.LearnerLink`:
+the same class serves distributed runs (ZenohLearnerLink) and serial mode (LocalLink). Everything that must
+survive a restart is in `checkpoint()`.
 """
 
 from __future__ import annotations
@@ -21,10 +23,13 @@ import torch
 from common.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from common.config import LearnerConfig, method_env, to_dict, validate
 from common.features import feature_names
-from common.lstm_model import build_model
+from common.link import LearnerLink
 from common.model import model_to_dict
+from common.networks import build_model
 from common.pipeline import pipeline_record
-from common.wire import REASONS, WireError, decode_episode, decode_transitions, encode_stats, encode_weights, item_shapes
+from common.wire import (
+    REASONS, WireError, decode_episode, decode_transitions, encode_stats, encode_weights, item_shapes, validate_actor_id,
+)
 from learner.dqn import DoubleDQN
 from learner.replay import PrioritizedReplay, ReplayFileError, SamplesPerInsertLimiter
 
@@ -41,8 +46,16 @@ def resolve_model(cfg: LearnerConfig) -> LearnerConfig:
     return dataclasses.replace(cfg, model=model)
 
 
+def _checked_sender(sender: str) -> str:
+    """The actor id a link reported, if it is one (a key that named no actor is not)."""
+    try:
+        return validate_actor_id(sender, "sender")
+    except ValueError as exc:
+        raise WireError("bad_actor_id", str(exc)) from None
+
+
 class Learner:
-    def __init__(self, cfg: LearnerConfig, link, run_dir: str | Path, recorder=None, metrics=None):
+    def __init__(self, cfg: LearnerConfig, link: LearnerLink, run_dir: str | Path, recorder=None, metrics=None):
         cfg = resolve_model(cfg)
         self.cfg = cfg
         self.link = link
@@ -95,10 +108,10 @@ class Learner:
                 log.info("actor %s left", actor)
                 self.alive.discard(actor)
         accepted = 0
-        for key, payload in self.link.take_transitions(limit):
+        for sender, payload in self.link.take_transitions(limit):
             self.received += 1
             try:
-                actor = self._actor_of(key)
+                actor = _checked_sender(sender)
                 batch = decode_transitions(
                     payload, history=self.k, n_candidates=self.C, n_features=self.cfg.model.n_features, expected_actor=actor
                 )
@@ -116,9 +129,9 @@ class Learner:
             self.lag.extend([self.weights_version - batch.policy_version] * batch.size)
             if self.recorder is not None:
                 self.recorder.write_transitions({**vars(batch)})
-        for key, payload in self.link.take_episodes(limit):
+        for sender, payload in self.link.take_episodes(limit):
             try:
-                actor = self._actor_of(key)
+                actor = _checked_sender(sender)
                 summary = decode_episode(payload)
                 if summary["actor"] != actor:
                     raise WireError("bad_actor_id", f"episode claims actor {summary['actor']!r}, sent by {actor!r}")
@@ -127,14 +140,6 @@ class Learner:
                 continue
             self._on_episode(summary)
         return accepted
-
-    def _actor_of(self, key: str) -> str:
-        if "/" not in key:  # serial mode hands the actor id itself
-            return key
-        try:
-            return self.link.keys.actor_from_key(key)
-        except ValueError as exc:
-            raise WireError("bad_actor_id", str(exc)) from None
 
     def _on_episode(self, summary: dict[str, Any]) -> None:
         if self.recorder is not None:
@@ -188,10 +193,6 @@ class Learner:
             if self.dqn.updates % self.cfg.publish_every == 0:
                 self.publish_weights()
         return done
-
-    def step(self) -> int:
-        self.ingest()
-        return self.train()
 
     # -- reporting ---------------------------------------------------------------------------------------------
     def wall_minutes(self) -> float:

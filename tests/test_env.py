@@ -14,7 +14,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from actors.controller import PotentialFieldController
-from actors.env import REWARD_TERMS, HavenNavEnv
+from actors.env import HavenNavEnv
+from actors.smdp import REWARD_TERMS
 from actors.world import World
 from common.config import EnvConfig, RewardConfig, WorldConfig, paper_env
 

@@ -25,7 +25,6 @@ from actors.heading_env import (
     STOP,
     HeadingNavEnv,
     heading_features,
-    make_env,
     observe_headings,
 )
 from actors.policies import is_subgoal_policy, make_policy
@@ -35,7 +34,7 @@ from actors.policies.haven import HavenPolicy
 from actors.policies.lstm import LSTMPolicy
 from actors.policies.lstm_mpc import LSTMMPCPolicy
 from actors.policies.mppi import MPPITracker
-from actors.rollout import run_episode
+from actors.rollout import make_env, run_episode
 from actors.variable_client import VariableClient
 from actors.world import World
 from common.config import (
@@ -51,17 +50,9 @@ from common.config import (
 from common.features import NO_ENEMY_DISTANCE, N_FEATURES
 from common.geometry import EnemyState, Obstacles, box_edges
 from common.link import LocalLink
-from common.lstm_model import (
-    HEADING_DIRECTIONS,
-    EnCoMPNetConfig,
-    EnCoMPQNetwork,
-    LSTMQNetwork,
-    build_model,
-    heading_bin,
-    load_encomp,
-    load_q_network,
-)
+from common.lstm_model import HEADING_DIRECTIONS, EnCoMPNetConfig, EnCoMPQNetwork, LSTMQNetwork, heading_bin
 from common.model import DTQN, FEATURE_NAMES, model_from_dict, model_to_dict
+from common.networks import build_model, load_encomp, load_q_network
 from common.wire import encode_weights
 from actors.tracker import HidingTracker
 from learner import cql

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from actors.actor import Actor, Evaluator, epsilon_at
-from common.checkpoint import CheckpointError, load_checkpoint, load_dtqn
+from common.checkpoint import CheckpointError, load_checkpoint
 from common.config import (
     ActorConfig,
     DQNConfig,
@@ -25,7 +25,8 @@ from common.config import (
     parse_cli,
 )
 from common.link import LocalLink, ZenohActorLink, ZenohLearnerLink
-from common.wire import Keys, decode_episode
+from common.networks import load_dtqn
+from common.wire import Keys, decode_episode, decode_transitions
 from common.zenoh_session import free_tcp_endpoint, open_session, wait_for_peer
 import learner.__main__ as learner_main_module
 from learner.__main__ import main as learner_main
@@ -67,7 +68,8 @@ def test_actor_and_learner_exchange_transitions_and_weights_over_zenoh(tmp_path)
         versions = []
         while time.monotonic() < deadline and (learner.dqn.updates < 20 or actor.client.version < 3):
             actor.step()
-            learner.step()
+            learner.ingest()
+            learner.train()
             versions.append(actor.client.version)
         assert learner.accepted > 0 and sum(learner.dropped.values()) == 0
         assert learner.dqn.updates >= 20
@@ -134,6 +136,7 @@ def test_serial_run_stops_at_its_episode_budget(tmp_path):
     cfg = small_config(tmp_path / "run", serial=True, max_episodes=3)
     learner = run(cfg, threading.Event())
     assert 3 <= learner.episodes <= 4  # checked once per loop pass, and a pass may end one more episode
+    assert learner.alive == {"serial-0"} and learner.stats()["learner/actors_alive"] == 1.0  # announced
     assert load_checkpoint(tmp_path / "run" / "checkpoint.pt")["counters"]["episodes"] == learner.episodes
 
 
@@ -181,6 +184,22 @@ def test_actors_spawned_by_a_resumed_learner_go_on_with_the_epsilon_schedule_and
 
     assert first_episode_epsilon(100) == pytest.approx(cfg.actor.epsilon_end)
     assert first_episode_epsilon(0) > cfg.actor.epsilon_end + 0.1
+
+
+def test_a_batch_carries_the_weights_version_its_decisions_were_taken_with(tmp_path):
+    cfg = small_config(tmp_path)
+    link = LocalLink()
+    learner = Learner(cfg, link, tmp_path)
+    learner.publish_weights()  # v1
+    actor = Actor(dataclasses.replace(cfg.actor, publish_batch=4), 0, link, "stamp-0")
+    actor.step()  # acts with v1
+    learner.publish_weights()  # v2 arrives before the batch is flushed
+    while actor.seq == 0:
+        actor.step()  # the other three decisions act with v2
+    assert actor.client.version == 2
+    (sender, payload), *_ = link.take_transitions(1)
+    batch = decode_transitions(payload, history=learner.k, n_candidates=learner.C, n_features=learner.cfg.model.n_features)
+    assert sender == "stamp-0" and batch.size == 4 and batch.policy_version == 1
 
 
 def test_corrupt_checkpoint_is_refused_with_a_clear_error(tmp_path):

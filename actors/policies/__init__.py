@@ -1,4 +1,5 @@
-"""Every method of the paper's comparison, by its command-line name.
+"""Every method of the paper's comparison, built by its command-line name (the registry is
+`common.methods`).
 
 Low-level policies command the agent every dt; subgoal policies choose candidates in `HavenNavEnv`
 (see `actors.policies.base`). Imports are lazy so a method's dependencies load only when it is used.
@@ -9,30 +10,9 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-LOW_LEVEL = {
-    "pf-fov": "actors.policies.pf_fov:PotentialFieldPolicy",
-    "vfh": "actors.policies.vfh:VFHPlusPolicy",
-    "dwa": "actors.policies.dwa:DWAPolicy",
-    "greedy": "actors.policies.greedy:GreedyPolicy",
-    "mppi": "actors.policies.mppi:MPPIPolicy",
-    "lstm": "actors.policies.lstm:LSTMPolicy",
-    "encomp": "actors.policies.encomp:EnCoMPPolicy",
-}
-SUBGOAL = {
-    "haven": "actors.policies.haven:HavenPolicy",
-    "haven-paper": "actors.policies.haven:HavenPolicy",
-    "haven-k1": "actors.policies.haven:HavenPolicy",
-    "oracle": "actors.policies.oracle:OraclePolicy",
-    "goal": "actors.policies.goal:GoalPolicy",
-    "lstm-mpc": "actors.policies.lstm_mpc:LSTMMPCPolicy",
-}
-METHODS = tuple(LOW_LEVEL) + tuple(SUBGOAL)
+from common.methods import LOW_LEVEL, METHODS, SUBGOAL, is_subgoal_policy
 
-
-def is_subgoal_policy(name: str) -> bool:
-    if name not in LOW_LEVEL and name not in SUBGOAL:
-        raise ValueError(f"unknown policy {name!r}; known: {', '.join(METHODS)}")
-    return name in SUBGOAL
+__all__ = ["LOW_LEVEL", "METHODS", "SUBGOAL", "is_subgoal_policy", "make_policy"]
 
 
 def make_policy(name: str, **kwargs: Any):

@@ -15,7 +15,8 @@ from actors.world import World
 from common.candidates import obstacle_candidates
 from common.config import CandidateConfig, EnvConfig, paper_env
 from common.features import candidate_features
-from common.lstm_model import HEADING_DIRECTIONS, EnCoMPQNetwork, load_encomp
+from common.lstm_model import HEADING_DIRECTIONS, EnCoMPQNetwork
+from common.networks import load_encomp
 
 DECISION_STEPS = 4
 """Low-level steps between decisions (1 s)."""

@@ -9,7 +9,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from common.checkpoint import load_checkpoint, load_dtqn
+from common.checkpoint import load_checkpoint
+from common.networks import load_dtqn
 from common.config import EnvConfig, method_env
 from common.features import feature_names
 from common.model import DTQN, select_subgoal

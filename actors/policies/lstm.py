@@ -11,7 +11,8 @@ import torch
 
 from actors.heading_env import HOLD_STEPS, LOOKAHEAD, RAY_RANGE, HeadingObserver, heading_command
 from actors.world import World
-from common.lstm_model import LSTMQNetwork, load_q_network
+from common.lstm_model import LSTMQNetwork
+from common.networks import load_q_network
 from common.model import select_subgoal
 
 

@@ -10,7 +10,8 @@ from typing import Any
 from actors.policies.haven import HYSTERESIS, HavenPolicy
 from actors.policies.lstm import require_lstm
 from actors.policies.mppi import MPPITracker
-from common.lstm_model import LSTMQNetwork, load_q_network
+from common.lstm_model import LSTMQNetwork
+from common.networks import load_q_network
 
 
 class LSTMMPCPolicy(HavenPolicy):
