@@ -132,6 +132,33 @@ def test_file_is_indexed_json_with_schemas_foxglove_parses(tmp_path: Path) -> No
     assert assert_log_follows_its_schemas(tmp_path) == {"/transitions": 2, "/episodes": 2, "/stats": 1}
 
 
+def test_the_log_schemas_are_the_wire_schemas() -> None:
+    """One schema: the log writes exactly the wire's transition arrays (dtypes, row dimensions), batch
+    scalars and episode fields (types, the one optional field), and a wire batch round-trips through it."""
+    import dataclasses
+    import typing
+
+    from common import wire
+
+    assert list(mlog.TRANSITION_FIELDS) == list(wire.ARRAY_FIELDS)
+    for name, spec in wire.ARRAY_FIELDS.items():
+        field = mlog.TRANSITION_FIELDS[name]
+        assert (field.dtype, field.row_ndim, field.description) == (spec.dtype, len(spec.dims) - 1, spec.description)
+    hints = typing.get_type_hints(wire.TransitionBatch)
+    header = {f.name: hints[f.name] for f in dataclasses.fields(wire.TransitionBatch) if f.name not in wire.ARRAY_FIELDS}
+    assert mlog.TRANSITION_METADATA == wire.TRANSITION_HEADER == header
+    assert tuple(mlog.EPISODE_FIELDS) == wire.EPISODE_FIELDS and mlog.EPISODE_FIELDS == wire.EPISODE_TYPES
+    transition = json.loads(mlog.transition_schema())
+    assert set(transition["properties"]) == {*wire.TRANSITION_HEADER, "batch_row", "batch_size", *wire.ARRAY_FIELDS}
+    episode = json.loads(mlog.episode_schema())
+    assert list(episode["properties"]) == list(wire.EPISODE_FIELDS)
+    assert set(episode["properties"]) - set(episode["required"]) == set(wire.EPISODE_OPTIONAL)
+    # What the learner hands the recorder: a decoded wire batch, as a dict.
+    batch = wire.synthetic_transitions(np.random.default_rng(0), batch=3)
+    rows = mlog.transition_rows(vars(batch))
+    assert len(rows) == 3 and json.loads(rows[2])["batch_row"] == 2
+
+
 def assert_log_follows_its_schemas(source: Path) -> dict[str, int]:
     """Every message of every file of a log validates against its channel's own JSON Schema, and every
     schema is one Foxglove parses; returns the message count per topic."""
