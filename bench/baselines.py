@@ -22,17 +22,14 @@ import os
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from actors.policies import make_policy  # noqa: E402
-from actors.policies.base import run_low_level  # noqa: E402
-from actors.world import World  # noqa: E402
-from common.config import WorldConfig  # noqa: E402
+from actors.policies import make_policy
+from actors.policies.base import run_low_level
+from actors.world import World
+from common.config import WorldConfig
 
 BASELINES = ("vfh", "dwa", "greedy", "mppi")
 EVALUATION_MAPS = range(0, 100)

@@ -17,15 +17,12 @@ import os
 import sys
 import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from actors.evaluate import FULL_EPISODES, FULL_MAPS, EvalConfig, evaluate  # noqa: E402
-from actors.world import World  # noqa: E402
-from common.config import WorldConfig  # noqa: E402
+from actors.evaluate import FULL_EPISODES, FULL_MAPS, EvalConfig, evaluate
+from actors.world import World
+from common.config import WorldConfig
 
 FULL = FULL_EPISODES * (FULL_MAPS[1] - FULL_MAPS[0])
 GOAL_MINUTES = 10.0

@@ -10,17 +10,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from common.config import ReplayConfig  # noqa: E402
-from learner.replay import PrioritizedReplay  # noqa: E402
+from common.config import ReplayConfig
+from learner.replay import PrioritizedReplay
 
 
 def transition_fields(k: int) -> dict[str, tuple[tuple[int, ...], np.dtype]]:

@@ -29,14 +29,12 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from actors.evaluate import EvalConfig, evaluate  # noqa: E402
-from common.checkpoint import load_checkpoint  # noqa: E402
-from common.config import LearnerConfig  # noqa: E402
-from common.link import LocalLink  # noqa: E402
-from common.zenoh_session import free_tcp_endpoint  # noqa: E402
-from learner.learner import Learner  # noqa: E402
+from actors.evaluate import EvalConfig, evaluate
+from common.checkpoint import load_checkpoint
+from common.config import LearnerConfig
+from common.link import LocalLink
+from common.zenoh_session import free_tcp_endpoint
+from learner.learner import Learner
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -29,12 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from common.config import ZenohConfig  # noqa: E402
-from common.wire import Keys, decode_stats  # noqa: E402
-from common.zenoh_session import free_tcp_endpoint, open_session  # noqa: E402
-from learner.log import ReadReport, iter_log  # noqa: E402
+from common.config import ZenohConfig
+from common.wire import Keys, decode_stats
+from common.zenoh_session import free_tcp_endpoint, open_session
+from learner.log import ReadReport, iter_log
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -16,22 +16,18 @@ from __future__ import annotations
 import argparse
 import multiprocessing as mp
 import statistics
-import sys
 import threading
 import time
 import uuid
-from pathlib import Path
 
 import numpy as np
 import torch
 import zenoh
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from common import wire  # noqa: E402
-from common.config import ModelConfig, ZenohConfig  # noqa: E402
-from common.model import DTQN, model_to_dict  # noqa: E402
-from common.zenoh_session import free_tcp_endpoint, open_session, wait_for_peer  # noqa: E402
+from common import wire
+from common.config import ModelConfig, ZenohConfig
+from common.model import DTQN, model_to_dict
+from common.zenoh_session import free_tcp_endpoint, open_session, wait_for_peer
 
 N_DISTINCT = 32  # distinct pre-encoded payloads, so the subscriber never decodes one cached object
 

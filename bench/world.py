@@ -28,20 +28,17 @@ import statistics
 import sys
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from actors.env import HavenNavEnv  # noqa: E402
-from actors.policies.pf_fov import PotentialFieldPolicy  # noqa: E402
-from actors.tracker import HidingTracker  # noqa: E402
-from actors.world import World  # noqa: E402
-from common.config import EnvConfig, paper_env  # noqa: E402
-from common.geometry import (  # noqa: E402
+from actors.env import HavenNavEnv
+from actors.policies.pf_fov import PotentialFieldPolicy
+from actors.tracker import HidingTracker
+from actors.world import World
+from common.config import EnvConfig, paper_env
+from common.geometry import (
     EnemyState,
     cast_rays,
     visibility_polygon,

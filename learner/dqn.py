@@ -81,7 +81,7 @@ class DoubleDQN:
             raise ValueError(f"weights must be (B,) = ({b},), finite and non-negative; got shape {tuple(w.shape)}")
 
         # The online net's next-state pass runs without a graph: folding it into the current pass (one 2B
-        # forward) makes backward pay for B rows whose gradient is zero (bench/learner.py "dtqn-2B": slower).
+        # forward) makes backward pay for B rows whose gradient is zero (bench/learner_throughput.py "dtqn-2B": slower).
         q = self.online(t["obs"], t["pad_mask"]).gather(1, t["action"][:, None]).squeeze(1)
         with torch.no_grad():
             next_q_online = self.online(t["next_obs"], t["next_pad_mask"])

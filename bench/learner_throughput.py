@@ -1,6 +1,6 @@
 """Learner speed on one core: Double-DQN updates/s of the project's DTQN vs a plain nn.TransformerEncoder.
 
-    python bench/learner.py [--batch 64] [--k 3] [--rounds 5] [--updates 20]
+    python bench/learner_throughput.py [--batch 64] [--k 3] [--rounds 5] [--updates 20]
 
 All variants run in this process with torch.set_num_threads(1), interleaved round by round so machine noise
 hits them alike; each figure is the median over rounds, counted per CPU second of this process (so other
@@ -24,21 +24,17 @@ from __future__ import annotations
 import argparse
 import copy
 import statistics
-import sys
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from common.config import DQNConfig, ModelConfig  # noqa: E402
-from common.model import DTQN, batch_to_tensors, double_dqn_target, select_subgoal  # noqa: E402
-from learner.dqn import DoubleDQN  # noqa: E402
+from common.config import DQNConfig, ModelConfig
+from common.model import DTQN, batch_to_tensors, double_dqn_target, select_subgoal
+from learner.dqn import DoubleDQN
 
 C = 9
 

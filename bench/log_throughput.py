@@ -1,6 +1,6 @@
 """What the MCAP recorder costs: encoding per transition, caller-side cost, sustained rate, bytes on disk.
 
-    python bench/log.py [--batches N]
+    python bench/log_throughput.py [--batches N]
 
 Batch 64, k = 3. Two kinds of data: "shaped" mimics real features (the 7 agent features repeat over the
 candidates, history steps repeat earlier chosen candidates, a third of the candidates are padding) and so
@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -20,9 +19,7 @@ from typing import Any
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from learner.log import TRANSITION_FIELDS, McapRecorder, encode_transitions, iter_transitions  # noqa: E402
+from learner.log import TRANSITION_FIELDS, McapRecorder, iter_transitions, transition_rows
 
 BATCH, K, C, F = 64, 3, 9, 16
 
@@ -81,7 +78,7 @@ def run(kind: str, n_batches: int) -> None:
     rng = np.random.default_rng(0)
     batches = [make_batch(rng, i, shaped=kind == "shaped") for i in range(n_batches)]
     baseline = per_transition_us(stdlib_encode, batches[:20])
-    fast = per_transition_us(encode_transitions, batches[:20])
+    fast = per_transition_us(transition_rows, batches[:20])
     print(f"[{kind}] JSON encoding per transition: stdlib json {baseline:7.1f} us, orjson {fast:6.1f} us "
           f"({baseline / fast:.1f}x faster)")
 
