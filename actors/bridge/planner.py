@@ -166,14 +166,6 @@ class BridgePlanner:
         self.decision: Decision | None = None
         self.periods_since_decision = 0
 
-    def reset_map(self) -> None:
-        """Forget every obstacle as well (a new world, a relocalization)."""
-        self.persistence.reset()
-        self.obstacles = Obstacles([])
-        self.obstacle_centroids = np.zeros((0, 2))
-        self.frames = 0
-        self.reset_episode()
-
     def set_goal(self, goal: tuple[float, float] | np.ndarray) -> bool:
         """Adopt a goal; a new one (moved by more than 1 cm) starts a new episode. True when it changed."""
         goal = np.asarray(goal, dtype=float).reshape(2)
