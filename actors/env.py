@@ -15,12 +15,11 @@ import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
 from actors.controller import PotentialFieldController
-from actors.smdp import Hold, smdp_step
+from actors.smdp import Hold, SMDPEnv, smdp_step
 from actors.tracker import HidingTracker
 from actors.world import StepResult, World
 from common.candidates import Candidates, make_candidates, subgoal_reached
@@ -45,12 +44,7 @@ def episode_seeds(rng: np.random.Generator, map_seeds: Sequence[int] | None, opt
     return map_seed, int(options.get("episode_seed", rng.integers(2**31)))
 
 
-def episode_metrics(world: World, episode_return: float, decisions: int) -> dict[str, float]:
-    """The world's SPEC section 5 metrics plus the episode's return and decision count."""
-    return {**world.metrics(), "return": episode_return, "decisions": float(decisions)}
-
-
-class HavenNavEnv(gym.Env):
+class HavenNavEnv(SMDPEnv):
     """Subgoal selection in the HAVEN world.
 
     reset(seed=..., options={"map_seed": m, "episode_seed": e}) fixes the episode; without options the seeds
@@ -110,7 +104,7 @@ class HavenNavEnv(gym.Env):
     def step(self, action):
         if self.world is None or self.world.done:
             raise RuntimeError("call reset() before step()")
-        cc, rc, world = self.config.candidates, self.config.reward, self.world
+        cc, world = self.config.candidates, self.world
         try:
             action = int(action)
         except (TypeError, ValueError):
@@ -123,21 +117,7 @@ class HavenNavEnv(gym.Env):
         self.prev_id = int(self.cands.ids[action])
         self.decisions += 1
         hold = self.hold(world, self.controller, action)
-        terms = hold.terms
-        self.episode_return += sum(terms.values())
-        obs = self._observe()
-        info = self._info()
-        info.update(
-            discount=hold.discount,
-            tau=hold.steps,
-            rewards=terms,
-            cost=hold.exposed_steps * world.cfg.dt,
-            invalid_action=invalid,
-            is_success=bool(world.success),
-        )
-        if hold.terminated or hold.truncated:
-            info["episode_metrics"] = self.episode_metrics()
-        return obs, float(hold.ret), bool(hold.terminated), bool(hold.truncated), info
+        return self._step_outputs(hold, self._observe(), invalid)
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -237,6 +217,3 @@ class HavenNavEnv(gym.Env):
             "map_seed": self.world.map_seed,
             "episode_seed": self.world.episode_seed,
         }
-
-    def episode_metrics(self) -> dict[str, float]:
-        return episode_metrics(self.world, self.episode_return, self.decisions)

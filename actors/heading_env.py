@@ -38,12 +38,11 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from actors.env import FEATURE_BOUND, episode_metrics, episode_seeds
-from actors.smdp import smdp_step
+from actors.env import FEATURE_BOUND, episode_seeds
+from actors.smdp import SMDPEnv, smdp_step
 from actors.world import StepResult, World
 from common.config import EnvConfig
 from common.features import N_FEATURES, NO_ENEMY_DISTANCE, History
@@ -159,7 +158,7 @@ class HeadingObserver:
         self.history.commit(self.features[action])
 
 
-class HeadingNavEnv(gym.Env):
+class HeadingNavEnv(SMDPEnv):
     """End-to-end control in the HAVEN world: 9 held control vectors, HavenNav's observation layout.
 
     reset(seed=..., options={"map_seed": m, "episode_seed": e}) fixes the episode; without options the seeds
@@ -235,21 +234,7 @@ class HeadingNavEnv(gym.Env):
             return terms
 
         hold = smdp_step(world, rc, lambda: u, shaping, self.hold_steps)
-        terms = hold.terms
-        self.episode_return += sum(terms.values())
-        obs = self.observer.observe(world)
-        info = self._info()
-        info.update(
-            discount=hold.discount,
-            tau=hold.steps,
-            rewards=terms,
-            cost=hold.exposed_steps * world.cfg.dt,
-            invalid_action=invalid,
-            is_success=bool(world.success),
-        )
-        if hold.terminated or hold.truncated:
-            info["episode_metrics"] = self.episode_metrics()
-        return obs, float(hold.ret), hold.terminated, hold.truncated, info
+        return self._step_outputs(hold, self.observer.observe(world), invalid)
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -265,6 +250,3 @@ class HeadingNavEnv(gym.Env):
             "map_seed": self.world.map_seed,
             "episode_seed": self.world.episode_seed,
         }
-
-    def episode_metrics(self) -> dict[str, float]:
-        return episode_metrics(self.world, self.episode_return, self.decisions)

@@ -2,7 +2,8 @@
 world and sum the reward, discounted.
 
 One high-level step of ``HavenNavEnv`` (a subgoal tracked by the tracker) and of ``HeadingNavEnv`` (a held
-heading command) is :func:`smdp_step`: it returns the SMDP return R = sum_j gamma^j r_j, the discount
+heading command) is :func:`smdp_step`, and both envs are :class:`SMDPEnv`, which turns it into gymnasium's
+step outputs: it returns the SMDP return R = sum_j gamma^j r_j, the discount
 gamma^tau a Q-learner bootstraps with, and each reward term summed over the hold (undiscounted). The terms
 every env pays alike (exposure, collision, time, goal bonus, timeout penalty) are computed here; the env
 supplies the ones that depend on its target (progress, goal progress, subgoal bonus) and whether the hold
@@ -13,7 +14,9 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from actors.world import StepResult, World
@@ -77,3 +80,41 @@ def smdp_step(world: World, rc: RewardConfig, command: Callable[[], np.ndarray],
     terminated = bool(result.terminated) if result else False
     truncated = bool(result.truncated) if result else False
     return Hold(ret, disc, tau, exposed_steps, terms, terminated, truncated)
+
+
+class SMDPEnv(gym.Env):
+    """What HavenNavEnv and HeadingNavEnv share around the SMDP step: the episode's return and decision
+    count, and one step's outputs. A subclass sets ``world``, ``episode_return`` and ``decisions`` at reset
+    and provides ``_info()`` (the info of the observation it just made)."""
+
+    world: World | None
+
+    def _info(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def _step_outputs(self, hold: Hold, obs: dict[str, np.ndarray], invalid: bool) -> tuple:
+        """(obs, R, terminated, truncated, info) of the step that ``hold`` was, ``obs`` observed after it.
+
+        info adds ``discount`` (gamma^tau, what a Q-learner bootstraps with), ``tau``, ``rewards`` (each term
+        summed over the step, undiscounted, like highway-env), ``cost`` (the exposure seconds,
+        Safety-Gymnasium convention), ``invalid_action``, ``is_success`` and, when the episode ends,
+        ``episode_metrics``.
+        """
+        world = self.world
+        self.episode_return += sum(hold.terms.values())
+        info = self._info()
+        info.update(
+            discount=hold.discount,
+            tau=hold.steps,
+            rewards=hold.terms,
+            cost=hold.exposed_steps * world.cfg.dt,
+            invalid_action=invalid,
+            is_success=bool(world.success),
+        )
+        if hold.terminated or hold.truncated:
+            info["episode_metrics"] = self.episode_metrics()
+        return obs, float(hold.ret), hold.terminated, hold.truncated, info
+
+    def episode_metrics(self) -> dict[str, float]:
+        """The world's SPEC section 5 metrics plus the episode's return and decision count."""
+        return {**self.world.metrics(), "return": self.episode_return, "decisions": float(self.decisions)}
