@@ -104,7 +104,8 @@ def validate_namespace(namespace: object) -> str:
     return namespace
 
 
-def _check_id(value: object, field: str) -> str:
+def check_id(value: object, field: str) -> str:
+    """``value`` if it is a safe actor id (see :func:`validate_actor_id`), else WireError("bad_actor_id")."""
     try:
         return validate_actor_id(value, field)
     except ValueError as exc:
@@ -346,8 +347,8 @@ def encode_transitions(batch: TransitionBatch) -> bytes:
     the content checks (finite, ranges, masks) are the decoder's, see :func:`validate_transitions`.
     """
     message: dict[str, Any] = {
-        "actor": _check_id(batch.actor, "actor"),
-        "incarnation": _check_id(batch.incarnation, "incarnation"),
+        "actor": check_id(batch.actor, "actor"),
+        "incarnation": check_id(batch.incarnation, "incarnation"),
         "seq": _uint(batch.seq, "seq"),
         "policy_version": _uint(batch.policy_version, "policy_version"),
     }
@@ -390,12 +391,12 @@ def decode_transitions(
     if max_bytes is None:
         max_bytes = _default_max_bytes(max_batch, n_candidates, history, n_features)
     message = _unpack(payload, max_bytes)
-    actor = _check_id(_require(message, "actor"), "actor")
+    actor = check_id(_require(message, "actor"), "actor")
     if expected_actor is not None and actor != expected_actor:
         raise WireError("bad_actor_id", f"batch claims actor {actor!r} but arrived from {expected_actor!r}")
     header = {
         "actor": actor,
-        "incarnation": _check_id(_require(message, "incarnation"), "incarnation"),
+        "incarnation": check_id(_require(message, "incarnation"), "incarnation"),
         "seq": _uint(_require(message, "seq"), "seq"),
         "policy_version": _uint(_require(message, "policy_version"), "policy_version"),
     }
@@ -534,7 +535,7 @@ EPISODE_OPTIONAL: tuple[str, ...] = tuple(field for field, kind in _EPISODE_FIEL
 
 def _episode_value(kind: str, value: object, field: str) -> Any:
     if kind == "id":
-        return _check_id(value, field)
+        return check_id(value, field)
     if kind == "uint":
         return _uint(value, field)
     if kind == "bool":

@@ -28,7 +28,7 @@ from common.model import model_to_dict
 from common.networks import build_model
 from common.pipeline import pipeline_record
 from common.wire import (
-    REASONS, WireError, decode_episode, decode_transitions, encode_stats, encode_weights, item_shapes, validate_actor_id,
+    REASONS, WireError, check_id, decode_episode, decode_transitions, encode_stats, encode_weights, item_shapes,
 )
 from learner.dqn import DoubleDQN
 from learner.replay import PrioritizedReplay, ReplayFileError, SamplesPerInsertLimiter
@@ -44,14 +44,6 @@ def resolve_model(cfg: LearnerConfig) -> LearnerConfig:
     schema = method_env(cfg.actor.policy, cfg.actor.env).candidates.features
     model = dataclasses.replace(cfg.model, features=schema, n_features=len(feature_names(schema)))
     return dataclasses.replace(cfg, model=model)
-
-
-def _checked_sender(sender: str) -> str:
-    """The actor id a link reported, if it is one (a key that named no actor is not)."""
-    try:
-        return validate_actor_id(sender, "sender")
-    except ValueError as exc:
-        raise WireError("bad_actor_id", str(exc)) from None
 
 
 class Learner:
@@ -111,7 +103,7 @@ class Learner:
         for sender, payload in self.link.take_transitions(limit):
             self.received += 1
             try:
-                actor = _checked_sender(sender)
+                actor = check_id(sender, "sender")  # a key that named no actor is no actor id
                 batch = decode_transitions(
                     payload, history=self.k, n_candidates=self.C, n_features=self.cfg.model.n_features, expected_actor=actor
                 )
@@ -131,7 +123,7 @@ class Learner:
                 self.recorder.write_transitions({**vars(batch)})
         for sender, payload in self.link.take_episodes(limit):
             try:
-                actor = _checked_sender(sender)
+                actor = check_id(sender, "sender")  # a key that named no actor is no actor id
                 summary = decode_episode(payload)
                 if summary["actor"] != actor:
                     raise WireError("bad_actor_id", f"episode claims actor {summary['actor']!r}, sent by {actor!r}")
