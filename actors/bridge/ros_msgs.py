@@ -7,7 +7,8 @@ then the payload). This module turns those bytes into numpy arrays and plain tup
   datatype, the point and row steps, the cloud's height and its endianness (never assuming packed x, y, z);
 - ``nav_msgs/msg/Odometry`` -> ``(x, y, yaw, vx, vy)`` in the odometry (map) frame;
 - ``geometry_msgs/msg/Twist`` <-> ``(v, omega)``;
-- ``geometry_msgs/msg/PoseStamped`` (a goal, as RViz's "2D Goal Pose" publishes it) <-> ``(x, y, yaw)``.
+- ``geometry_msgs/msg/PoseStamped`` (a goal, as RViz's "2D Goal Pose" publishes it) <-> ``(x, y, yaw)``;
+- ``geometry_msgs/msg/PoseArray`` (the enemies, over the rclpy transport) -> ``(M, 3)`` x, y, yaw.
 
 The encoders (``make_pointcloud2``, ``make_odometry``, ``twist_cdr``, ``pose_stamped_cdr``) exist for tests and the simulated robot.
 Serialization is rosbags' typestore; the message layouts are the same in every ROS 2 distribution since
@@ -30,6 +31,7 @@ POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
 ODOMETRY = "nav_msgs/msg/Odometry"
 TWIST = "geometry_msgs/msg/Twist"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+POSE_ARRAY = "geometry_msgs/msg/PoseArray"
 
 _T = TYPESTORE.types
 PointField = _T["sensor_msgs/msg/PointField"]
@@ -317,16 +319,39 @@ def twist_cdr(v: float, omega: float) -> bytes:
     return serialize(make_twist(v, omega))
 
 
-def decode_pose_stamped(raw: bytes | bytearray | memoryview) -> tuple[float, float, float]:
-    """CDR bytes of a ``geometry_msgs/msg/PoseStamped`` -> planar ``(x, y, yaw)``; ValueError if not finite."""
-    msg = deserialize(raw, POSE_STAMPED)
-    position, q = msg.pose.position, msg.pose.orientation
+class StampedPose(NamedTuple):
+    """A planar pose from a ``PoseStamped`` and its header."""
+
+    x: float
+    y: float
+    yaw: float
+    frame_id: str
+    stamp: float
+
+
+def _planar(pose: Any, what: str) -> tuple[float, float, float]:
+    position, q = pose.position, pose.orientation
     values = [position.x, position.y, q.x, q.y, q.z, q.w]
     if not all(math.isfinite(v) for v in values):
-        raise ValueError(f"PoseStamped holds non-finite values: {values}")
+        raise ValueError(f"{what} holds non-finite values: {values}")
     if q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w < 1e-12:
-        return float(position.x), float(position.y), 0.0  # a goal sent as a bare position: no heading
+        return float(position.x), float(position.y), 0.0  # a bare position: no heading
     return float(position.x), float(position.y), yaw_from_quaternion(q.x, q.y, q.z, q.w)
+
+
+def decode_pose_stamped(raw: bytes | bytearray | memoryview) -> StampedPose:
+    """CDR bytes of a ``geometry_msgs/msg/PoseStamped`` -> planar ``(x, y, yaw, frame_id, stamp)``; ValueError
+    if not finite."""
+    msg = deserialize(raw, POSE_STAMPED)
+    return StampedPose(*_planar(msg.pose, "PoseStamped"), msg.header.frame_id, stamp_seconds(msg))
+
+
+def decode_pose_array(raw: bytes | bytearray | memoryview) -> tuple[np.ndarray, str, float]:
+    """CDR bytes of a ``geometry_msgs/msg/PoseArray`` -> ``((M, 3) x, y, yaw, frame_id, stamp)``; ValueError
+    if any pose is not finite (a zero quaternion gives yaw 0)."""
+    msg = deserialize(raw, POSE_ARRAY)
+    poses = np.array([_planar(pose, f"PoseArray pose {i}") for i, pose in enumerate(msg.poses)], dtype=float)
+    return poses.reshape(-1, 3), msg.header.frame_id, stamp_seconds(msg)
 
 
 def pose_stamped_cdr(x: float, y: float, yaw: float = 0.0, *, frame_id: str = "odom", stamp: float = 0.0) -> bytes:
