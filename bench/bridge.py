@@ -1,7 +1,7 @@
 """The 3D-transfer bridge: loop time per control period, and the bridged policy against pure 2D.
 
     python bench/bridge.py [--maps 5] [--map-start 0] [--episode-seed 0] [--checkpoint FILE]
-                           [--motion speed-loop|smoothed]
+                           [--motion speed-loop|smoothed] [--transport zenoh|rclpy|both]
 
 1. Loop time (one core, as a robot's companion computer would give it): the bridge's work per control
    period on the simulated robot - decode (PointCloud2 + Odometry CDR + the enemies message), perceive
@@ -10,9 +10,14 @@
    selector is the DTQN of --checkpoint, or a freshly initialized DTQN of the same architecture (the same
    cost). Baseline in the same process: one low-level step of the 2D HavenNav env with the same DTQN
    (world physics included), i.e. what the policy costs when perception is free.
-2. Outcomes: the same maps and episode seed, the same selector, bridged (simulated robot + bridge over
-   real Zenoh sessions on loopback, lockstep) versus pure 2D (``actors.rollout.run_episode``). The selector
-   is 'goal' (always the goal candidate) and, with --checkpoint, also the DTQN.
+2. Outcomes: the same maps and episode seed, the same selector, bridged (lockstep) versus pure 2D
+   (``actors.rollout.run_episode``), per --transport: 'zenoh' - simulated robot and bridge in this process
+   over real Zenoh sessions on loopback; 'rclpy' - the simulated robot as a ROS 2 node in a second process
+   (``python -m actors.bridge.ros2_robot``) and the bridge as a ROS 2 node here, over DDS on this machine
+   (Fast DDS; a domain of this run's own); 'both'. Each bridged run also reports the bridge's own time per
+   control period (decode, perceive, act, publish: its status's loop_ms) against the 10 Hz budget, and the
+   lockstep wall time per period (robot and bridge, 2 cores shared). The selector is 'goal' (always the goal
+   candidate) and, with --checkpoint, also the DTQN.
 """
 
 from __future__ import annotations
@@ -24,8 +29,11 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
+import json  # noqa: E402
 import math  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
+import threading  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -39,6 +47,7 @@ from actors.bridge.config import BridgeConfig  # noqa: E402
 from actors.bridge.planner import BridgePlanner, make_selector  # noqa: E402
 from actors.policies.goal import GoalPolicy  # noqa: E402
 from actors.bridge.sim_robot import SimRobot, SimRobotConfig, drive_in_process, run_bridged_episode  # noqa: E402
+from actors.bridge.zenoh_io import Bridge  # noqa: E402
 from actors.env import HavenNavEnv  # noqa: E402
 from actors.policies.haven import HavenPolicy  # noqa: E402
 from actors.rollout import run_episode  # noqa: E402
@@ -107,33 +116,95 @@ def mean(rows: list[dict], key: str) -> float:
     return float(np.mean(values)) if values else math.nan
 
 
-def outcomes(maps: list[int], episode_seed: int, name: str, selector_cfg: BridgeConfig, robot: SimRobotConfig) -> None:
-    two_d, bridged = [], []
-    wall_per_step = []
+def timed(base: type[Bridge]) -> type[Bridge]:
+    """``base`` keeping each control period's loop time (ms: its status's loop_ms) in the class's ``loop_times``."""
+
+    class Timed(base):
+        loop_times: list[float] = []
+
+        def step(self):
+            command = super().step()
+            Timed.loop_times.append(self.loop_ms)
+            return command
+
+    return Timed
+
+
+def zenoh_episode(cfg: BridgeConfig, robot: SimRobotConfig) -> tuple[dict, dict, list[float]]:
+    kind = timed(Bridge)
+    result, stats = run_bridged_episode(cfg, robot, bridge_type=kind)
+    return result, stats, kind.loop_times
+
+
+def dds_episode(cfg: BridgeConfig, robot: SimRobotConfig, domain: int) -> tuple[dict, dict, list[float]]:
+    """The robot node in a child process, the bridge node here (lockstep), both on DDS ``domain``."""
+    from actors.bridge.ros2_transport import Ros2Bridge, Ros2Node
+
+    cfg = dataclasses.replace(cfg, trigger="cloud", ros2=dataclasses.replace(cfg.ros2, domain_id=domain))
+    node = Ros2Node(cfg.ros2)
+    bridge = timed(Ros2Bridge)(cfg, node.node)
+    stop = threading.Event()
+    thread = threading.Thread(target=bridge.run, args=(stop,), daemon=True)
+    thread.start()
+    args = ["--robot.map-seed", str(robot.map_seed), "--robot.episode-seed", str(robot.episode_seed), "--robot.motion",
+            robot.motion, "--robot.lockstep", "--ros2.domain-id", str(domain), "--result-topic", ""]  # fmt: skip
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    try:
+        done = subprocess.run([sys.executable, "-m", "actors.bridge.ros2_robot", *args], env=env, capture_output=True, text=True, check=False)
+        if done.returncode != 0:
+            raise RuntimeError(f"the robot process failed: {done.stderr[-2000:]}")
+        result = json.loads(done.stdout.strip().splitlines()[-1])
+    finally:
+        stop.set()
+        thread.join(timeout=10.0)
+        bridge.close()
+        node.close()
+    return result, dict(bridge.stats), bridge.loop_times
+
+
+def outcomes(maps: list[int], episode_seed: int, name: str, selector_cfg: BridgeConfig, robot: SimRobotConfig,
+             transports: list[str]) -> None:  # fmt: skip
+    two_d: list[dict] = []
+    bridged: dict[str, list[dict]] = {t: [] for t in transports}
+    loop_ms: dict[str, list[float]] = {t: [] for t in transports}
+    wall_per_step: dict[str, list[float]] = {t: [] for t in transports}
+    domain = 1 + os.getpid() % 200
     print(f"\n2. Outcomes, selector {name!r}, episode seed {episode_seed}, motion {robot.motion!r}")
-    print("   map | 2D: success collision exposure(s) time(s) clearance(m) | bridged: the same | bridge drops")
+    print("   map | 2D: success collision exposure(s) time(s) clearance(m) | "
+          + " | ".join(f"bridged over {t}: the same, bridge drops" for t in transports))  # fmt: skip
+
+    def row(m: dict) -> str:
+        ttg = "  -  " if m["time_to_goal"] is None or math.isnan(m["time_to_goal"]) else f"{m['time_to_goal']:5.1f}"
+        return f"{m['success']:.0f} {m['collision']:.0f} {m['exposure']:6.2f} {ttg} {m['min_clearance']:5.2f}"
+
     for map_seed in maps:
         selector = GoalPolicy() if selector_cfg.selector == "goal" else make_selector(selector_cfg)
         planar = run_episode(selector, True, EnvConfig(), map_seed, episode_seed)
-        start = time.perf_counter()
-        result, stats = run_bridged_episode(selector_cfg, dataclasses.replace(robot, map_seed=map_seed, episode_seed=episode_seed))
-        wall_per_step.append((time.perf_counter() - start) / max(result["steps"], 1))
         two_d.append(planar)
-        bridged.append(result)
-        drops = sum(v for k, v in stats.items() if k.startswith("dropped") or k in ("sync_timeouts", "perception_errors"))
-
-        def row(m: dict) -> str:
-            ttg = "  -  " if m["time_to_goal"] is None or math.isnan(m["time_to_goal"]) else f"{m['time_to_goal']:5.1f}"
-            return f"{m['success']:.0f} {m['collision']:.0f} {m['exposure']:6.2f} {ttg} {m['min_clearance']:5.2f}"
-
-        print(f"   {map_seed:3d} | {row(planar)} | {row(result)} | {drops}")
-    print("   mean    " + "  ".join(f"{k} 2D {mean(two_d, k):.3f} / bridged {mean(bridged, k):.3f}" for k in METRICS[:3]))
-    print("           " + "  ".join(f"{k} 2D {mean(two_d, k):.3f} / bridged {mean(bridged, k):.3f}" for k in METRICS[3:]))
-    exposure_2d = mean(two_d, "exposure")
-    ratio = mean(bridged, "exposure") / exposure_2d if exposure_2d > 0 else math.nan
-    ttg_2d = mean(two_d, "time_to_goal")
-    print(f"   bridged / 2D: exposure {ratio:.2f}x, time to goal {mean(bridged, 'time_to_goal') / ttg_2d:.2f}x; "
-          f"lockstep over Zenoh: {np.mean(wall_per_step) * 1e3:.1f} ms wall per control period (robot + bridge, 2 cores shared)")
+        cells = []
+        for transport in transports:
+            cfg = dataclasses.replace(robot, map_seed=map_seed, episode_seed=episode_seed)
+            start = time.perf_counter()
+            if transport == "zenoh":
+                result, stats, times = zenoh_episode(selector_cfg, cfg)
+            else:
+                result, stats, times = dds_episode(selector_cfg, cfg, domain)
+            wall_per_step[transport].append((time.perf_counter() - start) / max(result["steps"], 1))
+            bridged[transport].append(result)
+            loop_ms[transport].extend(times)
+            drops = sum(v for k, v in stats.items() if k.startswith("dropped") or k in ("sync_timeouts", "perception_errors"))
+            cells.append(f"{row(result)} {drops}")
+        print(f"   {map_seed:3d} | {row(planar)} | " + " | ".join(cells))
+    exposure_2d, ttg_2d = mean(two_d, "exposure"), mean(two_d, "time_to_goal")
+    for transport in transports:
+        rows = bridged[transport]
+        print(f"   mean over {transport}: " + "  ".join(f"{k} 2D {mean(two_d, k):.3f} / bridged {mean(rows, k):.3f}" for k in METRICS))
+        ratio = mean(rows, "exposure") / exposure_2d if exposure_2d > 0 else math.nan
+        ms = np.asarray(loop_ms[transport])
+        print(f"   bridged / 2D over {transport}: exposure {ratio:.2f}x, time to goal {mean(rows, 'time_to_goal') / ttg_2d:.2f}x")
+        print(f"   bridge loop over {transport} ({len(ms)} periods): median {np.median(ms):.1f} ms, p95 {np.percentile(ms, 95):.1f} ms, "
+              f"max {ms.max():.1f} ms, over the {BUDGET_MS:.0f} ms budget: {(ms > BUDGET_MS).sum()}; lockstep wall "
+              f"{np.mean(wall_per_step[transport]) * 1e3:.1f} ms per period (robot + bridge, 2 cores shared)")  # fmt: skip
 
 
 def main() -> None:
@@ -143,17 +214,22 @@ def main() -> None:
     parser.add_argument("--episode-seed", type=int, default=0)
     parser.add_argument("--checkpoint", default="", help="trained weights (learner checkpoint); default: fresh DTQN")
     parser.add_argument("--motion", default="speed-loop", choices=("speed-loop", "smoothed"), help="simulated robot motion")
+    parser.add_argument("--transport", default="zenoh", choices=("zenoh", "rclpy", "both"),
+                        help="the bridged runs' transport: Zenoh, ROS 2 over DDS (the ros2 extra), or both side by side")
     args = parser.parse_args()
     torch.set_num_threads(1)
     maps = list(range(args.map_start, args.map_start + args.maps))
     robot = SimRobotConfig(motion=args.motion)
+    transports = ["zenoh", "rclpy"] if args.transport == "both" else [args.transport]
+    if "rclpy" in transports:  # DDS on this machine only
+        os.environ.update(ROS_LOCALHOST_ONLY="1", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     with tempfile.TemporaryDirectory() as tmp:
         checkpoint = args.checkpoint or fresh_checkpoint(tmp)
         loop_time(maps, args.episode_seed, checkpoint, robot)
-        outcomes(maps, args.episode_seed, "goal", BridgeConfig(selector="goal", progress_seconds=0.0), robot)
+        outcomes(maps, args.episode_seed, "goal", BridgeConfig(selector="goal", progress_seconds=0.0), robot, transports)
         if args.checkpoint:
             dtqn = BridgeConfig(selector="dtqn", checkpoint=args.checkpoint, progress_seconds=0.0)
-            outcomes(maps, args.episode_seed, "dtqn", dtqn, robot)
+            outcomes(maps, args.episode_seed, "dtqn", dtqn, robot, transports)
 
 
 if __name__ == "__main__":

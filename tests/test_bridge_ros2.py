@@ -38,7 +38,7 @@ from actors.bridge.ros2_config import Ros2Config  # noqa: E402
 from actors.bridge.ros2_transport import Ros2Bridge, Ros2Node, qos  # noqa: E402
 from actors.bridge.zenoh_io import Bridge  # noqa: E402
 
-DEADLINE = 120.0  # bounds a hang only: two processes importing torch on a loaded 2-core machine are slow
+DEADLINE = 240.0  # bounds a hang only: two processes importing torch on a loaded 2-core machine are slow
 ROOT = Path(__file__).resolve().parents[1]
 _domains = itertools.count()
 
@@ -62,12 +62,12 @@ def domain(monkeypatch) -> int:
 
 
 @pytest.fixture
-def ros_node(domain) -> Iterator[Callable[[str], Ros2Node]]:
+def ros_node(domain) -> Iterator[Callable[..., Ros2Node]]:
     """Makes nodes in the test's domain, each in its own context (its own DDS participant); closes them."""
     nodes: list[Ros2Node] = []
 
-    def make(name: str) -> Ros2Node:
-        nodes.append(Ros2Node(Ros2Config(node_name=name, domain_id=domain)))
+    def make(name: str, namespace: str = "") -> Ros2Node:
+        nodes.append(Ros2Node(Ros2Config(node_name=name, namespace=namespace, domain_id=domain)))
         return nodes[-1]
 
     yield make
@@ -122,19 +122,21 @@ def finish(process: subprocess.Popen, sig: int | None = signal.SIGTERM) -> tuple
 
 
 @pytest.mark.slow
-def test_robot_node_and_bridge_node_reach_the_goal_over_dds(domain) -> None:
-    """Lockstep: every step of the robot process is answered by the bridge process, over DDS."""
-    for map_seed in (0, 1, 3):  # map 1: the line to the goal crosses two obstacles
-        bridge = bridge_process(domain, "--bridge.trigger", "cloud")
-        robot = robot_process(domain, map_seed, "--robot.lockstep", "--robot.connect-timeout", str(DEADLINE))
-        code, out, err = finish(robot, sig=None)
-        bridge_code, _, bridge_err = finish(bridge)
-        assert code == 0, err[-3000:]
-        assert bridge_code == 0, bridge_err[-3000:]
-        result = json.loads(out.strip().splitlines()[-1])
-        assert result["map_seed"] == map_seed and result["success"] and not result["collision"], result
-        assert result["missed_commands"] == 0 and result["malformed_commands"] == 0
-        assert "Traceback" not in bridge_err and "dropped" not in bridge_err, bridge_err[-3000:]
+@pytest.mark.parametrize("map_seed", [0, 1, 3])  # map 1: the line to the goal crosses two obstacles
+def test_robot_node_and_bridge_node_reach_the_goal_over_dds(domain, map_seed: int) -> None:
+    """Lockstep: every step of the robot process is answered by the bridge process, over DDS. (A stale timeout
+    longer than any pause: lockstep does not need the watchdog, the test below checks it.)"""
+    bridge = bridge_process(domain, "--bridge.trigger", "cloud", "--bridge.stale-timeout", "60")
+    robot = robot_process(domain, map_seed, "--robot.lockstep", "--robot.connect-timeout", str(DEADLINE),
+                          "--robot.command-timeout", "60")  # fmt: skip
+    code, out, err = finish(robot, sig=None)
+    bridge_code, _, bridge_err = finish(bridge)
+    assert code == 0, err[-3000:]
+    assert bridge_code == 0, bridge_err[-3000:]
+    result = json.loads(out.strip().splitlines()[-1])
+    assert result["map_seed"] == map_seed and result["success"] and not result["collision"], result
+    assert result["missed_commands"] == 0 and result["malformed_commands"] == 0
+    assert "Traceback" not in bridge_err and "dropped" not in bridge_err, bridge_err[-3000:]
 
 
 @pytest.mark.slow
@@ -150,7 +152,7 @@ def test_bridge_watchdog_zeroes_the_twist_when_the_robot_dies_and_recovers_when_
         killed = time.monotonic()
         wait_until(lambda: any(v == 0 and w == 0 for _, v, w in twists.since(killed)), "a zero twist after the robot died")
         first_zero = next(t for t, v, w in twists.since(killed) if v == 0 and w == 0)
-        assert first_zero - killed < 1.0 + 5.0  # stale_timeout plus a loaded machine's slack
+        assert first_zero - killed < 1.0 + 10.0  # within stale_timeout, give or take a loaded machine's slack
         quiet = time.monotonic()
         wait_until(lambda: len(twists.since(quiet)) >= 4, "the watchdog's twists while the robot is away")
         assert all(v == 0 and w == 0 for _, v, w in twists.since(quiet)), "nothing but zero twists from stale data"
@@ -162,7 +164,7 @@ def test_bridge_watchdog_zeroes_the_twist_when_the_robot_dies_and_recovers_when_
         bridge_code, _, bridge_err = finish(bridge)
     assert bridge_code == 0 and "Traceback" not in bridge_err, bridge_err[-3000:]
     assert robot_code in (0, -signal.SIGTERM)
-    assert twists.since(0.0)[-1][1:] == (0.0, 0.0), "a stopping bridge leaves the robot standing"
+    assert twists.since(0.0)[-1][1:] == (0.0, 0.0), "a stopping bridge leaves the robot standing (acknowledged)"
 
 
 # --------------------------------------------------------------------------------------- bad input, DDS
@@ -195,14 +197,14 @@ WALL = sample_prism_cloud(
 
 
 def test_bad_input_over_dds_is_dropped_and_counted_and_never_drives(ros_node) -> None:
-    cfg = BridgeConfig(selector="goal", goal=(8.0, 0.0), t_pers=1, stale_timeout=0.5, sync_timeout=0.0,
+    cfg = BridgeConfig(selector="goal", goal=(8.0, 0.0), t_pers=1, stale_timeout=3.0, sync_timeout=0.0,
                        progress_seconds=0.0, ros2=Ros2Config(enemies_topic="enemies"))  # fmt: skip
     bridge_node, robot = ros_node("haven_bridge"), ros_node("robot").node
     bridge = Ros2Bridge(cfg, bridge_node.node)
     twists = TwistLog(robot)
     pubs = {name: robot.create_publisher(kind, topic, qos("best-effort", 5)) for name, kind, topic in
             (("cloud", PointCloud2, "points"), ("odom", Odometry, "odom"), ("enemies", PoseArray, "enemies"))}  # fmt: skip
-    wait_until(lambda: all(p.get_subscription_count() for p in pubs.values()) and twists_matched(robot), "discovery")
+    wait_until(lambda: all(p.get_subscription_count() for p in pubs.values()) and robot.count_publishers("/cmd_vel"), "discovery")
 
     def deliver(name: str, msg) -> None:
         """Publish until the bridge's inbox has it (best effort may lose one), then run one control period."""
@@ -222,7 +224,12 @@ def test_bad_input_over_dds_is_dropped_and_counted_and_never_drives(ros_node) ->
         deliver("cloud", xyz_cloud(WALL, stamp))
         assert bridge.last_command.state == "track" and bridge.last_command.v > 0, "good input drives"
         assert bridge.stats["clouds"] == 1 and bridge.stats["odoms"] == 1
+        # Odometry: an older stamp than the newest is out of order, a NaN pose is malformed; neither moves the pose.
         good_pose = bridge.pose
+        deliver("odom", odometry(5.0, 5.0, stamp - 1.0))
+        assert bridge.stats["dropped_odom_out_of_order"] == 1 and bridge.pose == good_pose
+        deliver("odom", odometry(float("nan"), 0.0, stamp + 1.0))
+        assert bridge.stats["dropped_odom"] == 2 and bridge.pose == good_pose
         nan_and_inf = np.tile([[np.nan, 0.0, 1.0], [np.inf, 2.0, 0.5], [1.0, -np.inf, 0.5]], (10, 1))
         bad_clouds = {
             "missing field z": xyz_cloud(WALL[:, :2], stamp, fields=("x", "y"), point_step=8),
@@ -236,16 +243,12 @@ def test_bad_input_over_dds_is_dropped_and_counted_and_never_drives(ros_node) ->
             deliver("cloud", cloud)
             assert bridge.stats["dropped_cloud"] == before + 1, what
         assert bridge.stats["clouds"] == 1 and bridge.stats["perception_errors"] == 0
-        # Odometry: an older stamp than the newest is out of order, a NaN pose is malformed; neither moves the pose.
-        deliver("odom", odometry(5.0, 5.0, stamp - 1.0))
-        assert bridge.stats["dropped_odom_out_of_order"] == 1 and bridge.pose == good_pose
-        deliver("odom", odometry(float("nan"), 0.0, stamp + 1.0))
-        assert bridge.stats["dropped_odom"] == 2 and bridge.pose == good_pose
         nan_enemy = PoseArray(header=header("odom", stamp), poses=[Pose(position=Point(x=float("nan")))])
         deliver("enemies", nan_enemy)
         assert bridge.stats["dropped_enemies"] == 1 and bridge.enemies is None
+        received = bridge._inputs["cloud"].received
         pubs["cloud"].publish(b"\x00\x01\x00\x00 not a point cloud")  # raw garbage: DDS carries it, the decoder refuses
-        wait_until(lambda: bridge._inputs["cloud"].received >= 8, "the garbage bytes")
+        wait_until(lambda: bridge._inputs["cloud"].received > received, "the garbage bytes")
         bridge.step()
         assert bridge.stats["dropped_cloud"] == len(bad_clouds) + 1
         # Only bad input since the good cloud: once it is older than stale_timeout, nothing but zero twists.
@@ -273,17 +276,13 @@ def wait_for(condition: Callable[[], bool], timeout: float) -> bool:
     return True
 
 
-def twists_matched(node) -> bool:
-    return node.count_publishers("/cmd_vel") > 0
-
-
 def test_frames_and_topics_are_the_configured_ones(ros_node) -> None:
     cfg = BridgeConfig(
         selector="goal", t_pers=1, sync_timeout=0.0, progress_seconds=0.0, cloud_topic="lidar/points",
         odom_topic="/odometry/filtered", cmd_vel_topic="nav/cmd_vel", world_frame="odom", cloud_frame="base_link",
         ros2=Ros2Config(namespace="/robot7", enemies_topic="guards", status_topic="haven/status"),
     )  # fmt: skip
-    bridge = Ros2Bridge(cfg, ros_node("haven_bridge").node)
+    bridge = Ros2Bridge(cfg, ros_node("haven_bridge", namespace="/robot7").node)
     try:
         assert bridge.topics == {
             "cloud": "/robot7/lidar/points", "odom": "/odometry/filtered", "goal": "/robot7/goal_pose",

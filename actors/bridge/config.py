@@ -9,6 +9,7 @@ import math
 import zenoh
 
 from actors.bridge.polygen import PolyGenConfig
+from actors.bridge.ros2_config import Ros2Config
 from common.config import TRACKERS, CandidateConfig, ControllerConfig, TrackerConfig, WorldConfig
 
 _WORLD = WorldConfig()
@@ -52,7 +53,7 @@ class BridgeConfig:
 
     namespace: str = ""
     """ROS namespace configured on zenoh-bridge-ros2dds (its ``namespace`` option); prefixed to the four ROS
-    topics below to form their Zenoh keys ('' or '/' = none)."""
+    topics below to form their Zenoh keys ('' or '/' = none). Zenoh transport only (rclpy: ``ros2.namespace``)."""
     cloud_topic: str = "points"
     """sensor_msgs/PointCloud2 topic (robot or sensor frame)."""
     odom_topic: str = "odom"
@@ -63,10 +64,21 @@ class BridgeConfig:
     """geometry_msgs/PoseStamped topic that sets the goal (RViz's '2D Goal Pose'), in the odometry's frame;
     '' = only ``goal``."""
     enemies_key: str = "haven/enemies"
-    """Zenoh key (used verbatim, not a ROS topic) of the msgpack enemies message; '' = no enemies."""
+    """Zenoh key (used verbatim, not a ROS topic) of the msgpack enemies message; '' = no enemies. Zenoh
+    transport only (rclpy: ``ros2.enemies_topic``, a PoseArray)."""
     status_key: str = "haven/bridge/status"
     """Zenoh key (verbatim) where the bridge publishes a msgpack status after each control period's twist;
-    its ``cloud_stamp`` tells a lockstep simulator which cloud the twist answers. '' = none."""
+    its ``cloud_stamp`` tells a lockstep simulator which cloud the twist answers. '' = none. Zenoh transport
+    only (rclpy: ``ros2.status_topic``)."""
+    ros2: Ros2Config = dataclasses.field(default_factory=Ros2Config)
+    """The rclpy transport (``--transport rclpy``): node name and namespace, DDS domain, enemies and status
+    topics, QoS."""
+    world_frame: str = ""
+    """header.frame_id the odometry, goal and (PoseArray) enemies must carry, e.g. 'odom'; a message in another
+    frame is dropped and counted. '' = not checked."""
+    cloud_frame: str = ""
+    """header.frame_id the point clouds must carry (the frame ``cloud_offset`` places), e.g. 'base_link' or
+    'velodyne'; a cloud in another frame is dropped and counted. '' = not checked."""
     period: float = _WORLD.dt
     """Control period in s: the 2D dt, used for omega = wrap(dtheta) / period and for counting the hold."""
     trigger: str = "timer"

@@ -70,13 +70,22 @@ def enemy_pose_array(robot: SimRobot, header: Any) -> PoseArray:
     return PoseArray(header=header, poses=poses)
 
 
+def _json(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except ValueError:  # not a status we can read: it acknowledges nothing (and must not stop the executor)
+        return None
+
+
 def run_ros2_sim_robot(cfg: SimRobotConfig, ros2: Ros2Config, node: Any, stop: threading.Event | None = None,
                        result_topic: str = "") -> dict[str, Any]:  # fmt: skip
     """One episode on ``node`` (see the module doc); returns :meth:`SimRobot.result` (also published as JSON on
     ``result_topic`` unless it is '').
 
     Topic names are ``cfg``'s (cloud_topic, ...) and ``ros2.enemies_topic`` / ``ros2.status_topic``. Raises
-    TimeoutError when no bridge subscribes to the cloud and odometry within ``connect_timeout``.
+    TimeoutError when no bridge subscribes to the cloud and odometry within ``connect_timeout``. Its publishers
+    and subscriptions stay on ``node`` until the node is closed (rclpy cannot destroy them under a spinning
+    executor).
     """
     stop = stop if stop is not None else threading.Event()
     robot = SimRobot(cfg)
@@ -89,40 +98,38 @@ def run_ros2_sim_robot(cfg: SimRobotConfig, ros2: Ros2Config, node: Any, stop: t
     enemies = node.create_publisher(PoseArray, ros2.enemies_topic, sensor_qos) if ros2.enemies_topic else None
     result_pub = node.create_publisher(String, result_topic, command_qos) if result_topic else None
     commands, acks = CommandBox(), Acknowledgements()
-    subscriptions = [node.create_subscription(Twist, cfg.cmd_vel_topic, lambda raw: commands.put(raw), command_qos, raw=True)]
+    node.create_subscription(Twist, cfg.cmd_vel_topic, commands.put, command_qos, raw=True)
     if cfg.lockstep:
-        subscriptions.append(node.create_subscription(String, ros2.status_topic, lambda msg: acks.put(json.loads(msg.data)), command_qos))
+        node.create_subscription(String, ros2.status_topic, lambda msg: acks.put(_json(msg.data)), command_qos)
 
     def publish(messages: dict[str, bytes]) -> None:
-        for name, publisher in publishers.items():
-            publisher.publish(deserialize_message(messages[name], SENSOR_TYPES[name]))
         if enemies is not None:
             header = Header(frame_id=cfg.odom_frame)
             header.stamp.sec = int(robot.stamp)
             header.stamp.nanosec = min(round((robot.stamp - int(robot.stamp)) * 1e9), 999_999_999)
             enemies.publish(enemy_pose_array(robot, header))
+        for name in ("goal", "odom", "cloud"):  # the cloud last: what it is paired with is on its way already
+            if name in publishers:
+                publishers[name].publish(deserialize_message(messages[name], SENSOR_TYPES[name]))
 
-    try:
-        deadline = time.monotonic() + cfg.connect_timeout
-        while not (publishers["cloud"].get_subscription_count() and publishers["odom"].get_subscription_count()):
-            if time.monotonic() > deadline or stop.wait(0.01):
-                raise TimeoutError(f"no bridge subscribed to {publishers['cloud'].topic_name!r} and "
-                                   f"{publishers['odom'].topic_name!r} within {cfg.connect_timeout} s")  # fmt: skip
-        log.info("sim robot (ROS 2): map %d episode %d, a bridge is subscribed; driving", cfg.map_seed, cfg.episode_seed)
-        missed = drive_episode(robot, publish, commands, acks, stop)
-        result = robot.result(missed)
-        result["malformed_commands"] = commands.malformed
-        if result_pub is not None:
-            result_pub.publish(String(data=json.dumps(result)))
-        log.info(
-            "sim robot (ROS 2): map %d episode %d done: success %s collision %s steps %d exposure %.2f s (missed %d)",
-            cfg.map_seed, cfg.episode_seed, result["success"], result["collision"], result["steps"], result["exposure"],
-            missed,
-        )  # fmt: skip
-        return result
-    finally:
-        for entity in [*subscriptions, *publishers.values(), *(e for e in (enemies, result_pub) if e is not None)]:
-            entity.destroy()
+    deadline = time.monotonic() + cfg.connect_timeout
+    while not (publishers["cloud"].get_subscription_count() and publishers["odom"].get_subscription_count()):
+        if time.monotonic() > deadline or stop.wait(0.01):
+            raise TimeoutError(f"no bridge subscribed to {publishers['cloud'].topic_name!r} and "
+                               f"{publishers['odom'].topic_name!r} within {cfg.connect_timeout} s")  # fmt: skip
+    log.info("sim robot (ROS 2): map %d episode %d, a bridge is subscribed; driving", cfg.map_seed, cfg.episode_seed)
+    missed = drive_episode(robot, publish, commands, acks, stop)
+    result = robot.result(missed)
+    result["malformed_commands"] = commands.malformed
+    if result_pub is not None:
+        result_pub.publish(String(data=json.dumps(result)))
+    log.info(
+        "sim robot (ROS 2): map %d episode %d done: success %s collision %s steps %d exposure %.2f s (missed %d)",
+        cfg.map_seed, cfg.episode_seed, result["success"], result["collision"], result["steps"], result["exposure"],
+        missed,
+    )  # fmt: skip
+    return result
+
 
 
 @dataclasses.dataclass

@@ -24,6 +24,7 @@ import json
 import logging
 import math
 import signal
+import sys
 import threading
 from typing import TYPE_CHECKING, Any
 
@@ -32,6 +33,7 @@ import rclpy
 from geometry_msgs.msg import PoseArray, PoseStamped, Twist
 from nav_msgs.msg import Odometry
 from rclpy.context import Context
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
@@ -39,10 +41,10 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 
 from actors.bridge import ros_msgs
-from actors.bridge.config import BridgeConfig
 from actors.bridge.enemies import EnemyReport
 from actors.bridge.planner import Selector
 from actors.bridge.ros2_config import Ros2Config
+from actors.bridge.ros2_runtime import Ros2Unavailable
 from actors.bridge.zenoh_io import Bridge, _Latest
 from common.geometry import EnemyState
 from common.wire import WireError
@@ -71,7 +73,10 @@ class Ros2Node:
     def __init__(self, cfg: Ros2Config):
         self.context = Context()
         domain = {} if cfg.domain_id < 0 else {"domain_id": cfg.domain_id}
-        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO, **domain)
+        try:
+            rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO, **domain)
+        except Exception as exc:  # RCLError and friends: a bad RMW_IMPLEMENTATION, ROS_DOMAIN_ID, ...
+            raise Ros2Unavailable(f"ROS 2 did not start: {str(exc).splitlines()[0]}") from None
         self.node = rclpy.create_node(cfg.node_name, namespace=cfg.namespace or None, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -96,10 +101,8 @@ class Ros2Node:
 
 class Ros2Bridge(Bridge):
     """:class:`Bridge` on a ROS 2 node: raw subscriptions feed its inputs, rclpy publishers carry its twist
-    and status (see the module doc). ``topics`` maps each input and output to its resolved ROS name."""
-
-    def __init__(self, cfg: BridgeConfig, node: Any, selector: Selector | None = None):
-        super().__init__(cfg, node, selector)
+    and status (see the module doc). ``topics`` maps each input and output to its resolved ROS name. Its
+    subscriptions and publishers live as long as the node."""
 
     def _open(self, node: Any) -> None:
         cfg, ros2 = self.cfg, self.cfg.ros2
@@ -144,8 +147,11 @@ class Ros2Bridge(Bridge):
         return EnemyReport(state, velocity, False, stamp if stamp > 0 else None)
 
     def _close_io(self) -> None:
-        for entity in [*self._subscriptions, self._cmd, *([self._status] if self._status else [])]:
-            entity.destroy()
+        """Wait (up to 1 s) until every reliable subscriber acknowledged the last (zero) twist, so a node closed
+        next still stops the robot. The entities stay: rclpy cannot destroy them under a spinning executor
+        (InvalidHandle in its thread); they go with the node (:meth:`Ros2Node.close`)."""
+        if self.cfg.ros2.command_reliability == "reliable":
+            self._cmd.wait_for_all_acked(Duration(seconds=1.0))
 
 
 def run(app: BridgeApp, selector: Selector) -> int:
@@ -154,7 +160,11 @@ def run(app: BridgeApp, selector: Selector) -> int:
     from actors.bridge.ros2_robot import robot_ros2_config, run_ros2_sim_robot
     from actors.bridge.sim_robot import sim_for_bridge
 
-    bridge_node = Ros2Node(app.bridge.ros2)
+    try:
+        bridge_node = Ros2Node(app.bridge.ros2)
+    except Ros2Unavailable as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     robot_node = Ros2Node(robot_ros2_config(app.bridge.ros2)) if app.sim else None
     bridge = Ros2Bridge(app.bridge, bridge_node.node, selector)
     topics = ", ".join(f"{name} {topic!r}" for name, topic in bridge.topics.items())

@@ -44,6 +44,7 @@ import math
 import sys
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import msgpack
@@ -346,7 +347,7 @@ def decode_result(payload: bytes) -> dict[str, Any]:
     return message
 
 
-class _CommandBox:
+class CommandBox:
     """The newest twist and when it arrived, with a wait for the next one."""
 
     def __init__(self) -> None:
@@ -355,9 +356,10 @@ class _CommandBox:
         self._at = -math.inf
         self.malformed = 0
 
-    def put(self, sample: zenoh.Sample) -> None:
+    def put(self, payload: bytes) -> None:
+        """A Twist's CDR bytes arrived (malformed ones are counted)."""
         try:
-            command = ros_msgs.decode_twist(sample.payload.to_bytes())
+            command = ros_msgs.decode_twist(payload)
         except ValueError:
             with self._cond:
                 self.malformed += 1
@@ -377,7 +379,7 @@ class _CommandBox:
             return self._command if time.monotonic() - self._at <= max_age else None
 
 
-class _Acknowledgements:
+class Acknowledgements:
     """The bridge's status messages: which cloud (stamp) was answered with which command."""
 
     def __init__(self) -> None:
@@ -385,9 +387,9 @@ class _Acknowledgements:
         self._stamp: float | None = None
         self._command: tuple[float, float] = (0.0, 0.0)
 
-    def put(self, sample: zenoh.Sample) -> None:
+    def put(self, status: Any) -> None:
+        """A decoded status message arrived (one without a cloud_stamp and cmd acknowledges nothing)."""
         try:
-            status = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
             stamp, (v, omega) = status["cloud_stamp"], status["cmd"]
             stamp, command = float(stamp), (float(v), float(omega))
         except Exception:  # not a status message we can read (or no cloud yet): nothing acknowledged
@@ -412,6 +414,59 @@ def _wait_matching(publishers: list[zenoh.Publisher], timeout: float, stop: thre
     return True
 
 
+RESEND_AFTER = 2.0
+"""Lockstep: seconds without an answer after which a step's messages are published again (the first ones can
+precede the bridge's subscriptions; best-effort DDS may lose one)."""
+
+
+def drive_episode(
+    robot: SimRobot,
+    publish: Callable[[dict[str, bytes]], None],
+    commands: CommandBox,
+    acks: Acknowledgements,
+    stop: threading.Event,
+) -> int:
+    """Step ``robot`` until its episode ends or ``stop``, whatever the transport: ``publish`` sends a step's
+    :meth:`SimRobot.messages`, ``commands`` and ``acks`` hold what came back. Lockstep: the twist acknowledged
+    for this step's cloud (resent every RESEND_AFTER s, up to connect_timeout for the first step and
+    command_timeout after); real time: the newest twist at the next tick. Returns the steps that got no command
+    (a zero one was applied)."""
+    cfg = robot.cfg
+    missed = 0
+    next_tick = time.monotonic()
+    first = True
+    while not robot.world.done and not stop.is_set():
+        messages = robot.messages()
+        if cfg.lockstep:
+            command = None
+            deadline = time.monotonic() + (cfg.connect_timeout if first else cfg.command_timeout)
+            while command is None and time.monotonic() < deadline and not stop.is_set():
+                publish(messages)
+                acknowledged = acks.wait(robot.stamp, min(RESEND_AFTER, max(deadline - time.monotonic(), 0.0)))
+                # The transport may run the twist's callback after the status's: wait for that very twist.
+                if acknowledged is not None and commands.wait_for(acknowledged, cfg.command_timeout):
+                    command = acknowledged
+            first = False
+        else:
+            publish(messages)
+            next_tick += cfg.period
+            if stop.wait(max(next_tick - time.monotonic(), 0.0)):
+                break
+            command = commands.newest(cfg.command_expiry)
+        if command is None:
+            missed += 1
+            command = (0.0, 0.0)
+        robot.apply(*command)
+    return missed
+
+
+def _unpack_status(payload: bytes) -> Any:
+    try:
+        return msgpack.unpackb(payload, raw=False)
+    except Exception:  # not a status message we can read: it acknowledges nothing
+        return None
+
+
 def run_sim_robot(cfg: SimRobotConfig, session: zenoh.Session, stop: threading.Event | None = None) -> dict[str, Any]:
     """Run one episode over ``session`` (see the module doc); publish and return :meth:`SimRobot.result`.
 
@@ -428,47 +483,24 @@ def run_sim_robot(cfg: SimRobotConfig, session: zenoh.Session, stop: threading.E
         for name in ("enemies", "goal", "odom", "cloud", "result")
         if keys[name]
     }
-    commands = _CommandBox()
-    acks = _Acknowledgements()
-    subscribers = [session.declare_subscriber(keys["cmd_vel"], commands.put)]
+    commands = CommandBox()
+    acks = Acknowledgements()
+    subscribers = [session.declare_subscriber(keys["cmd_vel"], lambda s: commands.put(s.payload.to_bytes()))]
     if cfg.lockstep:
-        subscribers.append(session.declare_subscriber(keys["status"], acks.put))
-    missed = 0
+        subscribers.append(session.declare_subscriber(keys["status"], lambda s: acks.put(_unpack_status(s.payload.to_bytes()))))
+
+    def publish(messages: dict[str, bytes]) -> None:
+        for name, payload in messages.items():
+            if name in publishers:
+                publishers[name].put(payload)
+
     try:
         if not _wait_matching([publishers["cloud"], publishers["odom"]], cfg.connect_timeout, stop):
             raise TimeoutError(f"no bridge subscribed to {keys['cloud']!r} and {keys['odom']!r} within {cfg.connect_timeout} s")
         # The goal and enemies subscribers of a bridge are declared with the others; give them a moment.
         _wait_matching([p for n, p in publishers.items() if n in ("goal", "enemies")], 1.0, stop)
         log.info("sim robot: map %d episode %d, a bridge is subscribed; driving", cfg.map_seed, cfg.episode_seed)
-        next_tick = time.monotonic()
-        first = True
-        while not robot.world.done and not stop.is_set():
-            messages = robot.messages()
-            if cfg.lockstep:
-                command = None
-                # The first answer also proves the bridge's replies reach us: resend the same bytes until it comes.
-                deadline = time.monotonic() + (cfg.connect_timeout if first else cfg.command_timeout)
-                while command is None and time.monotonic() < deadline and not stop.is_set():
-                    for name, payload in messages.items():
-                        if name in publishers:
-                            publishers[name].put(payload)
-                    acknowledged = acks.wait(robot.stamp, 2.0 if first else cfg.command_timeout)
-                    # Zenoh may run the twist's callback after the status's: wait for that very twist.
-                    if acknowledged is not None and commands.wait_for(acknowledged, cfg.command_timeout):
-                        command = acknowledged
-                first = False
-            else:
-                for name, payload in messages.items():
-                    if name in publishers:
-                        publishers[name].put(payload)
-                next_tick += cfg.period
-                if stop.wait(max(next_tick - time.monotonic(), 0.0)):
-                    break
-                command = commands.newest(cfg.command_expiry)
-            if command is None:
-                missed += 1
-                command = (0.0, 0.0)
-            robot.apply(*command)
+        missed = drive_episode(robot, publish, commands, acks, stop)
         result = robot.result(missed)
         result["malformed_commands"] = commands.malformed
         if "result" in publishers:
@@ -534,10 +566,11 @@ def drive_in_process(
 
 
 def run_bridged_episode(
-    bridge_cfg: BridgeConfig, robot_cfg: SimRobotConfig, selector: Selector | None = None
+    bridge_cfg: BridgeConfig, robot_cfg: SimRobotConfig, selector: Selector | None = None, bridge_type: type[Bridge] = Bridge
 ) -> tuple[dict[str, Any], dict[str, int]]:
-    """One lockstep episode: the simulated robot and a :class:`Bridge` in this process, each with its own
-    Zenoh session on a free loopback port (scouting off). Returns (the robot's result, the bridge's stats).
+    """One lockstep episode: the simulated robot and a :class:`Bridge` (or ``bridge_type``, e.g. bench/bridge.py's
+    timing subclass) in this process, each with its own Zenoh session on a free loopback port (scouting off).
+    Returns (the robot's result, the bridge's stats).
 
     Forces trigger 'cloud' on the bridge, lockstep on the robot and the bridge's key names on the robot.
     """
@@ -550,7 +583,7 @@ def run_bridged_episode(
     bridge_session = open_session(zcfg, "bridge")
     stop = threading.Event()
     try:
-        bridge = Bridge(bridge_cfg, bridge_session, selector)
+        bridge = bridge_type(bridge_cfg, bridge_session, selector)
         thread = threading.Thread(target=bridge.run, args=(stop,), name="bridge", daemon=True)
         thread.start()
         try:

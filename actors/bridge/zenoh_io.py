@@ -4,7 +4,12 @@ cmd_vel), the stale-input watchdog, progress log lines and a status message.
 
 Safety: the twist is zero whenever the cloud or the odometry is older than ``stale_timeout`` (wall clock, by
 arrival time, so robot and bridge clocks need not agree), and on stop (besides the planner's own zero commands
-during warm-up and at the goal).
+during warm-up and at the goal). Stale data never drives: a cloud with no finite point, a message in another
+frame than ``world_frame`` / ``cloud_frame`` and an odometry older than the newest one are dropped, so they
+refresh nothing.
+
+The I/O is in five methods (``_open``, ``_send_twist``, ``_send_status``, ``_decode_enemies``, ``_close_io``);
+:class:`actors.bridge.ros2_transport.Ros2Bridge` replaces them to run the same loop as a ROS 2 node.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ import math
 import threading
 import time
 from collections import Counter
+from typing import Any
 
 import msgpack
 import numpy as np
@@ -29,7 +35,7 @@ log = logging.getLogger(__name__)
 
 
 class _Latest:
-    """The newest payload of one key and its arrival time; written by a Zenoh callback, taken by the loop."""
+    """The newest payload of one input and its arrival time; written by a transport callback, taken by the loop."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
@@ -56,36 +62,19 @@ class Bridge:
     clouds_skipped (a newer cloud arrived before the loop took the previous one), cloud_without_odom,
     sync_timeouts (no odometry of the cloud's stamp within sync_timeout),
     perception_errors (PolyGen or the persistence filter raised; the previous obstacles are kept),
-    dropped_cloud, dropped_odom, dropped_goal, dropped_enemies and dropped_enemies_<reason> (the
-    :data:`common.wire.REASONS` tag), enemies_widened, enemies_expired, invalid_choices, overruns (timer
-    periods that started late by more than a period).
+    dropped_cloud, dropped_odom, dropped_goal, dropped_enemies and by cause: dropped_cloud_empty (no finite
+    point), dropped_<input>_frame (not in world_frame / cloud_frame), dropped_odom_out_of_order (stamped before
+    the newest odometry, unless the inputs had gone stale: a restarted robot), dropped_enemies_<reason> (the
+    :data:`common.wire.REASONS` tag, or 'cdr'), enemies_widened, enemies_expired, invalid_choices, overruns
+    (timer periods that started late by more than a period).
     """
 
     def __init__(self, cfg: BridgeConfig, session: zenoh.Session, selector: Selector | None = None):
         self.cfg = cfg
-        self.session = session
         self.planner = BridgePlanner(cfg, selector)
-        self.keys = cfg.keys()
         self.stats: Counter[str] = Counter()
-        self._inputs = {name: _Latest() for name in ("cloud", "odom", "goal", "enemies") if self.keys[name]}
         self._cloud_event = threading.Event()
         self._arrival = threading.Event()  # any other input arrived (wakes the cloud/odometry sync)
-        self._subscribers = [
-            session.declare_subscriber(self.keys[name], self._callback(name, inbox)) for name, inbox in self._inputs.items()
-        ]
-        self._cmd = session.declare_publisher(
-            self.keys["cmd_vel"],
-            congestion_control=zenoh.CongestionControl.BLOCK,  # a zero twist must never be dropped
-            priority=zenoh.Priority.INTERACTIVE_HIGH,
-            express=True,
-        )
-        # In lockstep the status is the acknowledgement a simulator waits for: it must not be dropped.
-        status_congestion = zenoh.CongestionControl.BLOCK if cfg.trigger == "cloud" else zenoh.CongestionControl.DROP
-        self._status = (
-            session.declare_publisher(self.keys["status"], congestion_control=status_congestion)
-            if self.keys["status"]
-            else None
-        )
         self.pose: ros_msgs.OdometryPose | None = None
         """Newest robot pose and velocity, map frame."""
         self.pose_stamp: float | None = None
@@ -99,13 +88,55 @@ class Bridge:
         self._stale = True
         self._next_progress = time.monotonic() + cfg.progress_seconds
         self._closed = False
+        self._open(session)
 
-    def _callback(self, name: str, inbox: _Latest):
+    # -- transport (Zenoh here; a subclass replaces these five) ----------------------------------------------
+    def _open(self, session: zenoh.Session) -> None:
+        """Fill ``_inputs`` (one :class:`_Latest` per input in use) and declare what feeds them
+        (:meth:`_receive`) and what :meth:`_send_twist` and :meth:`_send_status` publish on."""
+        self.session = session
+        self.keys = self.cfg.keys()
+        self._inputs = {name: _Latest() for name in ("cloud", "odom", "goal", "enemies") if self.keys[name]}
+        self._subscribers = [
+            session.declare_subscriber(self.keys[name], self._callback(name)) for name in self._inputs
+        ]
+        self._cmd = session.declare_publisher(
+            self.keys["cmd_vel"],
+            congestion_control=zenoh.CongestionControl.BLOCK,  # a zero twist must never be dropped
+            priority=zenoh.Priority.INTERACTIVE_HIGH,
+            express=True,
+        )
+        # In lockstep the status is the acknowledgement a simulator waits for: it must not be dropped.
+        status_congestion = zenoh.CongestionControl.BLOCK if self.cfg.trigger == "cloud" else zenoh.CongestionControl.DROP
+        self._status = (
+            session.declare_publisher(self.keys["status"], congestion_control=status_congestion)
+            if self.keys["status"]
+            else None
+        )
+
+    def _callback(self, name: str):
         def on_sample(sample: zenoh.Sample) -> None:
-            inbox.put(sample.payload.to_bytes())
-            (self._cloud_event if name == "cloud" else self._arrival).set()
+            self._receive(name, sample.payload.to_bytes())
 
         return on_sample
+
+    def _send_twist(self, cdr: bytes) -> None:
+        self._cmd.put(cdr)
+
+    def _send_status(self, status: dict[str, Any]) -> None:
+        self._status.put(msgpack.packb(status, use_bin_type=True))
+
+    def _decode_enemies(self, raw: bytes) -> EnemyReport:
+        return decode_enemies(raw, **enemy_defaults(self.cfg))
+
+    def _close_io(self) -> None:
+        for entity in [*self._subscribers, self._cmd, *([self._status] if self._status else [])]:
+            entity.undeclare()
+
+    def _receive(self, name: str, payload: bytes) -> None:
+        """A transport callback: store the newest ``payload`` of input ``name`` and wake the loop."""
+        self._inputs[name].put(payload)
+        (self._cloud_event if name == "cloud" else self._arrival).set()
 
     # -- one control period ------------------------------------------------------------------------
     def step(self) -> Command:
@@ -190,13 +221,14 @@ class Bridge:
         if item is None:
             return
         try:
-            x, y, _ = ros_msgs.decode_pose_stamped(item[0])
+            goal = ros_msgs.decode_pose_stamped(item[0])
+            self._check_frame("goal", goal.frame_id, self.cfg.world_frame)
         except ValueError as exc:
             self.stats["dropped_goal"] += 1
             log.warning("bridge: dropped a goal message: %s", exc)
             return
         self.stats["goals"] += 1
-        x, y, _ = compose(self.cfg.odom_to_map, (x, y, 0.0))
+        x, y, _ = compose(self.cfg.odom_to_map, (goal.x, goal.y, 0.0))
         if self.planner.set_goal((x, y)):
             log.info("bridge: new goal (%.2f, %.2f)", x, y)
 
@@ -207,13 +239,20 @@ class Bridge:
         try:
             msg = ros_msgs.decode_odometry(item[0])
             pose = ros_msgs.odometry_pose(msg)
+            self._check_frame("odom", msg.header.frame_id, self.cfg.world_frame)
+            stamp = ros_msgs.stamp_seconds(msg)
+            # Older than the newest: delivered out of order, it would move the robot back. After a stale gap the
+            # stamps may restart (a rebooted robot or simulator), so then any stamp is taken.
+            if self.pose_stamp is not None and stamp < self.pose_stamp and item[1] - self._pose_rx <= self.cfg.stale_timeout:
+                self.stats["dropped_odom_out_of_order"] += 1
+                raise ValueError(f"stamped {stamp:.3f} s, before the newest odometry ({self.pose_stamp:.3f} s)")
         except ValueError as exc:
             self.stats["dropped_odom"] += 1
             log.warning("bridge: dropped an odometry message: %s", exc)
             return
         self.stats["odoms"] += 1
         self.pose = odometry_in_map(pose, self.cfg.odom_to_map)
-        self.pose_stamp = ros_msgs.stamp_seconds(msg)
+        self.pose_stamp = stamp
         self._pose_rx = item[1]
 
     def _take_enemies(self) -> None:
@@ -221,10 +260,10 @@ class Bridge:
         item = self._inputs["enemies"].take() if "enemies" in self._inputs else None
         if item is not None:
             try:
-                report = enemies_in_map(decode_enemies(item[0], **enemy_defaults(cfg)), cfg.odom_to_map)
-            except WireError as exc:
+                report = enemies_in_map(self._decode_enemies(item[0]), cfg.odom_to_map)
+            except (WireError, ValueError) as exc:  # ValueError: a ROS message that does not decode
                 self.stats["dropped_enemies"] += 1
-                self.stats[f"dropped_enemies_{exc.reason}"] += 1
+                self.stats[f"dropped_enemies_{getattr(exc, 'reason', 'cdr')}"] += 1
                 log.warning("bridge: dropped an enemies message: %s", exc)
             else:
                 self.stats["enemy_messages"] += 1
@@ -242,7 +281,11 @@ class Bridge:
             return None
         try:
             cloud = ros_msgs.decode_pointcloud2(item[0])
+            self._check_frame("cloud", cloud.header.frame_id, self.cfg.cloud_frame)
             points = ros_msgs.pointcloud_xyz(cloud)
+            if not len(points):  # a blind sensor: an empty map would let the robot drive into what it saw before
+                self.stats["dropped_cloud_empty"] += 1
+                raise ValueError(f"no finite point among its {int(cloud.width) * int(cloud.height)}")
         except ValueError as exc:
             self.stats["dropped_cloud"] += 1
             log.warning("bridge: dropped a point cloud: %s", exc)
@@ -264,8 +307,14 @@ class Bridge:
         self._cloud_rx = received
 
     # -- output ------------------------------------------------------------------------------------------
+    def _check_frame(self, name: str, frame_id: str, expected: str) -> None:
+        """ValueError (and dropped_<name>_frame counted) when ``expected`` is set and ``frame_id`` differs."""
+        if expected and frame_id != expected:
+            self.stats[f"dropped_{name}_frame"] += 1
+            raise ValueError(f"in frame {frame_id!r}, expected {expected!r}")
+
     def _publish(self, command: Command) -> None:
-        self._cmd.put(ros_msgs.twist_cdr(command.v, command.omega))
+        self._send_twist(ros_msgs.twist_cdr(command.v, command.omega))
         self.last_command = command
 
     def _publish_status(self, command: Command, stale: bool) -> None:
@@ -288,7 +337,7 @@ class Bridge:
             "enemies": 0 if self.enemies is None else self.enemies.state.count,
             "loop_ms": self.loop_ms,
         }
-        self._status.put(msgpack.packb(status, use_bin_type=True))
+        self._send_status(status)
 
     def _progress(self) -> None:
         if self.cfg.progress_seconds <= 0 or time.monotonic() < self._next_progress:
@@ -348,5 +397,4 @@ class Bridge:
             return
         self._closed = True
         self.halt()
-        for entity in [*self._subscribers, self._cmd, *([self._status] if self._status else [])]:
-            entity.undeclare()
+        self._close_io()
