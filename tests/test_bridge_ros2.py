@@ -81,7 +81,7 @@ class TwistLog:
     def __init__(self, node, topic: str = "cmd_vel"):
         self.lock = threading.Lock()
         self.twists: list[tuple[float, float, float]] = []
-        node.create_subscription(Twist, topic, self._put, qos("reliable", 10))
+        node.create_subscription(Twist, topic, self._put, qos("reliable", 100))
 
     def _put(self, msg: Twist) -> None:
         with self.lock:
@@ -122,7 +122,7 @@ def finish(process: subprocess.Popen, sig: int | None = signal.SIGTERM) -> tuple
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("map_seed", [0, 1, 3])  # map 1: the line to the goal crosses two obstacles
+@pytest.mark.parametrize("map_seed", [0, 1, 2])  # map 1: the line to the goal crosses two obstacles
 def test_robot_node_and_bridge_node_reach_the_goal_over_dds(domain, map_seed: int) -> None:
     """Lockstep: every step of the robot process is answered by the bridge process, over DDS. (A stale timeout
     longer than any pause: lockstep does not need the watchdog, the test below checks it.)"""
@@ -196,9 +196,27 @@ WALL = sample_prism_cloud(
 )
 
 
-def test_bad_input_over_dds_is_dropped_and_counted_and_never_drives(ros_node) -> None:
-    cfg = BridgeConfig(selector="goal", goal=(8.0, 0.0), t_pers=1, stale_timeout=3.0, sync_timeout=0.0,
-                       progress_seconds=0.0, ros2=Ros2Config(enemies_topic="enemies"))  # fmt: skip
+class SteppedClock:
+    """The bridge module's `time`, with a monotonic clock the test moves: input ages are exact however slowly
+    DDS delivers on a loaded machine (the messages still cross DDS; only the watchdog's clock is the test's)."""
+
+    def __init__(self) -> None:
+        self.now = 1_000.0
+
+    def monotonic(self) -> float:
+        return self.now
+
+    def __getattr__(self, name: str):
+        return getattr(time, name)
+
+
+def test_bad_input_over_dds_is_dropped_and_counted_and_never_drives(ros_node, monkeypatch) -> None:
+    import actors.bridge.zenoh_io as zenoh_io
+
+    clock = SteppedClock()
+    monkeypatch.setattr(zenoh_io, "time", clock)
+    cfg = BridgeConfig(selector="goal", goal=(8.0, 0.0), t_pers=1, stale_timeout=0.5, sync_timeout=0.0,
+                       progress_seconds=0.0, ros2=Ros2Config(command_depth=100))  # fmt: skip
     bridge_node, robot = ros_node("haven_bridge"), ros_node("robot").node
     bridge = Ros2Bridge(cfg, bridge_node.node)
     twists = TwistLog(robot)
@@ -252,13 +270,13 @@ def test_bad_input_over_dds_is_dropped_and_counted_and_never_drives(ros_node) ->
         bridge.step()
         assert bridge.stats["dropped_cloud"] == len(bad_clouds) + 1
         # Only bad input since the good cloud: once it is older than stale_timeout, nothing but zero twists.
-        time.sleep(cfg.stale_timeout)
-        stale_from = time.monotonic()
+        clock.now += cfg.stale_timeout + 0.01
         for _ in range(5):
             deliver("cloud", bad_clouds["only NaN and inf coordinates"])
             assert bridge.last_command.state == "stale"
-        wait_until(lambda: len(twists.since(stale_from)) >= 5, "the zero twists on DDS")
-        assert all(v == 0 and w == 0 for _, v, w in twists.since(stale_from))
+        # One twist per period, reliable and in order: once all arrived, the last five are the stale periods'.
+        wait_until(lambda: len(twists.since(0.0)) == bridge.stats["periods"], "every twist on DDS")
+        assert all(v == 0 and w == 0 for _, v, w in twists.since(0.0)[-5:])
         # And good input drives again.
         deliver("odom", odometry(0.0, 0.0, stamp + 2.0))
         deliver("cloud", xyz_cloud(WALL, stamp + 2.0))

@@ -12,7 +12,7 @@ import pytest
 
 from actors.bridge.config import BridgeConfig
 from actors.bridge.ros2_config import Ros2Config
-from common.config import ConfigError, parse_cli
+from common.config import parse_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -69,8 +69,9 @@ def test_transport_and_ros2_settings_come_from_the_command_line_and_toml(tmp_pat
     assert app.bridge.ros2 == Ros2Config(namespace="robot1", enemies_topic="guards", sensor_reliability="reliable", domain_id=42)
     assert parse_cli(BridgeApp, [], "").transport == "zenoh"
     for bad in (["--bridge.ros2.sensor-reliability", "sometimes"], ["--bridge.ros2.domain-id", "300"]):
-        with pytest.raises((ConfigError, ValueError)):
+        with pytest.raises(SystemExit) as exit_info:  # refused with its reason, before anything runs
             parse_cli(BridgeApp, bad, "")
+        assert exit_info.value.code == 2
     assert BridgeConfig().ros2 == Ros2Config()
 
 
