@@ -79,3 +79,29 @@ def test_an_unknown_transport_is_refused() -> None:
     from actors.bridge.__main__ import main
 
     assert main(["--transport", "carrier-pigeon"]) == 2
+
+
+def test_rclpy_from_the_wheels_loads_without_their_bootstrap() -> None:
+    """As after `pip install --user` or on a Debian Python, where the wheels' own .pth hook does not set
+    LD_LIBRARY_PATH: the entry points find the wheels' libraries and restart once with them."""
+    pytest.importorskip("rclpy", exc_type=ModuleNotFoundError)
+    from actors.bridge.ros2_runtime import wheel_library_dirs
+
+    if not wheel_library_dirs():
+        pytest.skip("rclpy comes from a sourced ROS 2, not from the ros2 extra's wheels")
+    env = {k: v for k, v in os.environ.items() if k != "LD_LIBRARY_PATH"}
+    env.update(PYTHONPATH=str(ROOT), _ROS_WHEELS_BOOTSTRAP_COMPLETE="1")  # the wheels' hook thinks it ran
+    code = (
+        "import os\n"
+        "from actors.bridge.ros2_runtime import import_rclpy\n"
+        "rclpy = import_rclpy(reexec=True)\n"
+        "from rclpy.serialization import serialize_message\n"
+        "from geometry_msgs.msg import Twist\n"
+        "print(len(serialize_message(Twist())), os.environ['HAVEN_ROS2_LIBRARY_PATH_SET'])\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["52", "1"]
+    plain = subprocess.run([sys.executable, "-c", code.replace("reexec=True", "reexec=False")], cwd=ROOT, env=env,
+                           capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert plain.returncode != 0 and "LD_LIBRARY_PATH needs the ros2 extra's library folders" in plain.stderr

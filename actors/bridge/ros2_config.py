@@ -35,15 +35,17 @@ class Ros2Config:
     """std_msgs/String where the bridge publishes its status (JSON, the fields of the Zenoh status message)
     after each control period's twist; a lockstep simulator waits on its cloud_stamp. '' = none."""
     sensor_reliability: str = "best-effort"
-    """Reliability of the input subscriptions (cloud, odometry, goal, enemies): 'best-effort' (ROS's sensor-data
-    profile; also receives from reliable publishers) or 'reliable' (receives from reliable publishers only)."""
+    """Reliability on the sensor topics (cloud, odometry, goal, enemies: the bridge subscribes, the simulated
+    robot publishes): 'best-effort' (ROS's sensor-data profile; a best-effort subscription also hears reliable
+    publishers) or 'reliable' (a reliable subscription hears reliable publishers only)."""
     sensor_depth: int = 5
-    """History depth (keep last) of each input subscription; the bridge only uses the newest message."""
+    """History depth (keep last) on the sensor topics; the bridge only uses the newest message."""
     command_reliability: str = "reliable"
-    """Reliability of the cmd_vel and status publishers: 'reliable' (a zero twist is resent until delivered;
-    accepted by every subscriber) or 'best-effort' (only best-effort subscribers receive it)."""
+    """Reliability on cmd_vel and the status (the bridge publishes, the simulated robot subscribes): 'reliable'
+    (a zero twist is resent until delivered; every subscriber accepts it) or 'best-effort' (only best-effort
+    subscribers hear it)."""
     command_depth: int = 1
-    """History depth (keep last) of the cmd_vel and status publishers: a newer twist supersedes an older one."""
+    """History depth (keep last) on cmd_vel and the status: a newer twist supersedes an older one."""
 
     def __post_init__(self) -> None:
         for name in ("sensor_reliability", "command_reliability"):

@@ -67,7 +67,8 @@ def import_rclpy(reexec: bool = False) -> ModuleType:
             sys.stdout.flush()
             sys.stderr.flush()
             os.execve(sys.executable, sys.orig_argv, env)
+        where = f"{len(missing)} folders such as {missing[0]}" if missing else "none of the ros-* wheels' folders is missing"
         raise Ros2Unavailable(
-            f"rclpy is installed but does not load ({reason}); with the ros2 extra's wheels, their library folders "
-            f"must be on LD_LIBRARY_PATH: {os.pathsep.join(missing) or 'none found'}"
+            f"rclpy is installed but does not load ({reason}); LD_LIBRARY_PATH needs the ros2 extra's library "
+            f"folders ({where})"
         ) from None
