@@ -65,8 +65,8 @@ class Bridge:
     dropped_cloud, dropped_odom, dropped_goal, dropped_enemies and by cause: dropped_cloud_empty (no finite
     point), dropped_<input>_frame (not in world_frame / cloud_frame), dropped_odom_out_of_order (stamped before
     the newest odometry, unless the inputs had gone stale: a restarted robot), dropped_enemies_<reason> (the
-    :data:`common.wire.REASONS` tag, or 'cdr'), enemies_widened, enemies_expired, invalid_choices, overruns
-    (timer periods that started late by more than a period).
+    :data:`common.wire.REASONS` tag of a msgpack message), enemies_widened, enemies_expired, invalid_choices,
+    overruns (timer periods that started late by more than a period).
     """
 
     def __init__(self, cfg: BridgeConfig, session: zenoh.Session, selector: Selector | None = None):
@@ -261,9 +261,10 @@ class Bridge:
         if item is not None:
             try:
                 report = enemies_in_map(self._decode_enemies(item[0]), cfg.odom_to_map)
-            except (WireError, ValueError) as exc:  # ValueError: a ROS message that does not decode
+            except (WireError, ValueError) as exc:  # ValueError: a ROS message that does not decode, or its frame
                 self.stats["dropped_enemies"] += 1
-                self.stats[f"dropped_enemies_{getattr(exc, 'reason', 'cdr')}"] += 1
+                if isinstance(exc, WireError):
+                    self.stats[f"dropped_enemies_{exc.reason}"] += 1
                 log.warning("bridge: dropped an enemies message: %s", exc)
             else:
                 self.stats["enemy_messages"] += 1
