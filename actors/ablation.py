@@ -10,8 +10,8 @@ Every row is one pipeline on the same (map, episode) units, evaluated with `acto
 The feature schema, the reward shaping and training options only change what a learner sees and is paid, so
 they show in the trained column only; rows with the same pipeline share one measurement of goal and oracle.
 
-    python -m actors.ablation --out docs/results/ablation --maps 0 20 --episodes 5 \\
-        --checkpoint default=runs/haven/checkpoint.pt paper=runs/haven-paper/checkpoint.pt
+    python -m actors.ablation --out docs/results/ablation --maps 0 40 --episodes 5 \\
+        --checkpoint paper=runs/haven-paper/checkpoint.pt default=runs/haven-pc/checkpoint.pt ...
 
 Each row's outputs go to OUT/<row>/ (resumable like any evaluation); OUT/summary.md is the table.
 """
