@@ -11,7 +11,7 @@ The feature schema, the reward shaping and training options only change what a l
 they show in the trained column only; rows with the same pipeline share one measurement of goal and oracle.
 
     python -m actors.ablation --out docs/results/ablation --maps 0 40 --episodes 5 \\
-        --checkpoint paper=runs/haven-paper/checkpoint.pt default=runs/haven-pc/checkpoint.pt ...
+        --checkpoint paper=runs/haven-paper/checkpoint.pt default=runs/haven/checkpoint.pt ...
 
 Each row's outputs go to OUT/<row>/ (resumable like any evaluation); OUT/summary.md is the table.
 """

@@ -189,7 +189,7 @@ def test_dtqn_weights_file_loads_and_drives_valid_decisions(tmp_path) -> None:
     assert planner.candidates == EnvConfig().candidates and planner.tracker is not None, "the checkpoint's pipeline"
     policy = selector.inner
     for n, (obs, info, choice) in enumerate(selector.calls):
-        assert obs["obs"].shape == (15, 3, 21) and obs["obs"].dtype == np.float32
+        assert obs["obs"].shape == (9, 3, 21) and obs["obs"].dtype == np.float32
         assert obs["pad_mask"].tolist() == [[0, 0, 1], [0, 1, 1], [1, 1, 1]][min(n, 2)]
         assert obs["obs_mask"][0] == 1 and obs["obs_mask"][choice] == 1
         q = policy.q_values(obs)

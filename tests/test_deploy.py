@@ -234,8 +234,7 @@ def test_learner_and_actor_exchange_transitions_and_weights_over_tls(
         actor.put_transitions("hostb-0", transitions_payload("hostb-0", 0))
         return learner_link.take_transitions(10)
 
-    key, payload = wait_for(deliver, "a transition batch at the learner")[0]
-    actor_id = Keys(NS).actor_from_key(key)
+    actor_id, payload = wait_for(deliver, "a transition batch at the learner")[0]  # the link names the sender
     batch = wire.decode_transitions(payload, history=3, expected_actor=actor_id)
     assert actor_id == "hostb-0" and batch.size == 8
 
@@ -270,7 +269,7 @@ def forge(learner_session: zenoh.Session, hostb: zenoh.Session, hostc: zenoh.Ses
 
         wait_for(attempt, "hostc's batch on its own key")
         received.extend(learner.take_transitions(1000))
-        forged_transitions = sum(1 for key, p in received if p == b"forged" and key == keys.transitions("hostb-0"))
+        forged_transitions = sum(1 for actor, p in received if p == b"forged" and actor == "hostb-0")
 
         def genuine_arrives() -> zenoh.Sample | None:
             learner.put_weights(b"genuine weights")  # repeated: the first may precede the route to hostb

@@ -55,7 +55,7 @@ def test_observations_and_reset_options():
     env = HavenNavEnv()
     obs, info = env.reset(options=OPTIONS)
     assert env.observation_space.contains(obs)
-    assert obs["obs"].shape == (15, 3, 21) and obs["obs"].dtype == np.float32
+    assert obs["obs"].shape == (9, 3, 21) and obs["obs"].dtype == np.float32
     assert HavenNavEnv(PAPER).reset(options=OPTIONS)[0]["obs"].shape == (9, 3, 16)
     assert info["map_seed"] == 3 and info["episode_seed"] == 1 and info["prev_action"] is None
     np.testing.assert_array_equal(info["action_mask"], obs["obs_mask"].astype(bool))

@@ -346,7 +346,7 @@ def test_a_frozen_actor_does_not_hold_up_the_weights_broadcast(tmp_path: Path, p
 
         def published_again() -> bool:
             events.extend(learner.link.actor_events())
-            return any(key.endswith("/frozen-0") for key, _ in learner.link.take_transitions(512))
+            return any(actor == "frozen-0" for actor, _ in learner.link.take_transitions(512))
 
         # A link cut under the broadcast shows as a leave before the thawed actor can deliver anything again
         # (it would have to reconnect first), so its next transitions end the watch, however slow the machine.

@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
             import_rclpy(reexec=True)  # before any work: it may restart this process with the wheels' libraries
         selector = make_selector(app.bridge)  # a bad checkpoint fails here, before any session opens
         if app.transport == "rclpy":
-            from actors.bridge.ros2_transport import run as run_rclpy
+            from actors.bridge.ros2_app import run as run_rclpy
         else:
             robot_session = open_robot_session(app.zenoh) if app.sim else None
             session = open_session(app.zenoh, "bridge")

@@ -23,10 +23,8 @@ from __future__ import annotations
 import json
 import logging
 import math
-import signal
-import sys
 import threading
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import rclpy
@@ -42,15 +40,11 @@ from std_msgs.msg import String
 
 from actors.bridge import ros_msgs
 from actors.bridge.enemies import EnemyReport
-from actors.bridge.planner import Selector
 from actors.bridge.ros2_config import Ros2Config
 from actors.bridge.ros2_runtime import Ros2Unavailable
 from actors.bridge.zenoh_io import Bridge, _Latest
 from common.geometry import EnemyState
 from common.wire import WireError
-
-if TYPE_CHECKING:
-    from actors.bridge.__main__ import BridgeApp
 
 log = logging.getLogger(__name__)
 
@@ -152,48 +146,3 @@ class Ros2Bridge(Bridge):
         (InvalidHandle in its thread); they go with the node (:meth:`Ros2Node.close`)."""
         if self.cfg.ros2.command_reliability == "reliable":
             self._cmd.wait_for_all_acked(Duration(seconds=1.0))
-
-
-def run(app: BridgeApp, selector: Selector) -> int:
-    """``python -m actors --bridge ros2 --transport rclpy``: the bridge node (and, with --sim, the simulated
-    robot as a second node, in its own DDS participant) until Ctrl-C, SIGTERM, --max-periods or the episode's end."""
-    from actors.bridge.ros2_robot import robot_ros2_config, run_ros2_sim_robot
-    from actors.bridge.sim_robot import sim_for_bridge
-
-    try:
-        bridge_node = Ros2Node(app.bridge.ros2)
-    except Ros2Unavailable as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    robot_node = Ros2Node(robot_ros2_config(app.bridge.ros2)) if app.sim else None
-    bridge = Ros2Bridge(app.bridge, bridge_node.node, selector)
-    topics = ", ".join(f"{name} {topic!r}" for name, topic in bridge.topics.items())
-    log.info("bridge: %s selector as ROS 2 node %r; topics: %s", app.bridge.selector, bridge_node.node.get_fully_qualified_name(), topics)
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    sim_thread = None
-    if robot_node is not None:
-        robot_cfg = sim_for_bridge(app.robot, app.bridge)
-
-        def run_robot() -> None:
-            try:
-                run_ros2_sim_robot(robot_cfg, app.bridge.ros2, robot_node.node, stop)
-            finally:
-                stop.set()  # the episode is over: stop the bridge too
-
-        sim_thread = threading.Thread(target=run_robot, name="sim-robot", daemon=True)
-        sim_thread.start()
-    try:
-        stats = bridge.run(stop, app.max_periods)
-    except KeyboardInterrupt:
-        stats = bridge.stats
-    finally:
-        stop.set()
-        bridge.close()
-        if sim_thread is not None:
-            sim_thread.join(timeout=5.0)
-        for node in (bridge_node, robot_node):
-            if node is not None:
-                node.close()
-    log.info("bridge: stopped; %s", dict(sorted(stats.items())))
-    return 0
