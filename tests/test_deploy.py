@@ -225,7 +225,12 @@ def test_learner_and_actor_exchange_transitions_and_weights_over_tls(
     learner_link.put_weights(weights_payload(1))
     wait_for(actor.learner_alive, "the actor to see the learner's liveliness token")
     assert ("hostb-0", True) in wait_for(learner_link.actor_events, "the learner to see the actor join")
-    version, model, state_dict = wire.decode_weights(wait_for(actor.take_weights, "the first weights"))
+
+    # The put may precede the router's route to the actor's subscriber; a joiner then asks weights/latest.
+    def first_weights() -> bytes | None:
+        return actor.take_weights() or (actor.fetch_latest(timeout=1.0) and actor.take_weights()) or None
+
+    version, model, state_dict = wire.decode_weights(wait_for(first_weights, "the first weights"))
     assert version == 1 and model == model_to_dict(DTQN().cfg)
     DTQN().load_state_dict(state_dict)
 
@@ -238,8 +243,12 @@ def test_learner_and_actor_exchange_transitions_and_weights_over_tls(
     batch = wire.decode_transitions(payload, history=3, expected_actor=actor_id)
     assert actor_id == "hostb-0" and batch.size == 8
 
-    learner_link.put_weights(weights_payload(2))
-    assert wire.decode_weights(wait_for(actor.take_weights, "the broadcast weights"))[0] == 2
+    def broadcast() -> bytes | None:
+        learner_link.put_weights(weights_payload(2))  # repeated for the same reason as the first weights
+        time.sleep(0.05)
+        return actor.take_weights()
+
+    assert wire.decode_weights(wait_for(broadcast, "the broadcast weights"))[0] == 2
 
 
 @dataclasses.dataclass
