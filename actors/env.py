@@ -90,8 +90,8 @@ class HavenNavEnv(SMDPEnv):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         map_seed, episode_seed = episode_seeds(self.np_random, self.map_seeds, options)
-        wc = self.config.world
-        self.world = World(wc, map_seed, episode_seed)
+        self.world = World(self.config.world, map_seed, episode_seed)
+        wc = self.world.cfg
         self.controller = PotentialFieldController(self.config.controller, wc.v_max, wc.agent_radius, wc.bounds)
         self.history.reset()
         self.subgoals = []

@@ -20,6 +20,7 @@ import numpy as np
 import pymunk
 
 from common.config import WorldConfig
+from common.world_presets import world_for_map
 from common.candidates import centroids
 from common.geometry import (
     EnemyState,
@@ -55,6 +56,7 @@ def generate_map(cfg: WorldConfig, map_seed: int) -> WorldMap:
     `start_goal_clearance` from every obstacle's circumcircle; obstacles do not overlap each other's
     circumcircles, so no passage is narrower than the agent.
     """
+    cfg = world_for_map(cfg, map_seed)
     rng = np.random.default_rng([map_seed, 0x4D4150])
     x0, y0, x1, y1 = cfg.bounds
     count = int(rng.integers(cfg.n_obstacles[0], cfg.n_obstacles[1] + 1))
@@ -102,7 +104,8 @@ class World:
     """One episode of the HAVEN world."""
 
     def __init__(self, cfg: WorldConfig, map_seed: int, episode_seed: int, world_map: WorldMap | None = None):
-        self.cfg = cfg
+        self.cfg = cfg = world_for_map(cfg, map_seed)
+        """The world this map is built in (under the 'mixed' preset, the map's own tier)."""
         self.map_seed = map_seed
         self.episode_seed = episode_seed
         self.map = world_map if world_map is not None else generate_map(cfg, map_seed)

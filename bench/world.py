@@ -1,6 +1,6 @@
 """Speed of the 2D world on one core: low-level steps per second and the cost of a visibility polygon.
 
-    python bench/world.py [--episodes 8] [--repeats 3] [--obstacles 6] [--enemies 5] [--polygons 400]
+    python bench/world.py [--episodes 8] [--repeats 3] [--obstacles 6] [--enemies 5] [--polygons 400] [--no-tiers]
 
 Loops (each on evaluation-style maps, fixed seeds, resets included; exposure is checked every step):
 - world floor: `World.step` with the agent standing still, 150 steps per episode (integrator, pymunk,
@@ -11,7 +11,9 @@ Loops (each on evaluation-style maps, fixed seeds, resets included; exposure is 
   history every H = 8 steps) and in the paper's (potential field; visibility polygons, candidates, features and
   history every H = 20 steps), always choosing the goal, and choosing uniformly among the valid candidates
   (what a training actor at epsilon 1 does).
-Each figure is the best of --repeats runs, as CPU time of this process (`time.process_time`, robust to other
+Per tier (common/world_presets.py, docs/tiers.md): the world floor, pf-fov, the hiding tracker and the env's
+default pipeline choosing uniformly, in each tier's own world (its counts, not --obstacles/--enemies), with
+the ratio to the default tier's figure. Each figure is the best of --repeats runs, as CPU time of this process (`time.process_time`, robust to other
 load on a shared machine) and as wall time. Ratios are against the world floor measured in the same process.
 
 Visibility polygon: median time of one `visibility_polygon` call over random enemy poses, the per-polygon
@@ -38,6 +40,7 @@ from actors.policies.pf_fov import PotentialFieldPolicy
 from actors.tracker import HidingTracker
 from actors.world import World
 from common.config import EnvConfig, paper_env
+from common.world_presets import TIERS, with_world
 from common.geometry import (
     EnemyState,
     cast_rays,
@@ -182,6 +185,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--obstacles", type=int, default=6)
     parser.add_argument("--enemies", type=int, default=5)
     parser.add_argument("--polygons", type=int, default=400, help="enemy poses for the polygon timing")
+    parser.add_argument("--tiers", action=argparse.BooleanOptionalAction, default=True, help="also time every world tier")
     args = parser.parse_args(argv)
     base = EnvConfig()
     cfg = dataclasses.replace(
@@ -216,7 +220,27 @@ def main(argv: list[str] | None = None) -> int:
                 verdict = "met" if cpu >= ACTOR_GOAL else "NOT met"
                 print(f"  a training actor's budget, >= {ACTOR_GOAL} steps/s per core in the default pipeline: {verdict}")
     bench_polygons(cfg, args.polygons)
+    if args.tiers:
+        bench_tiers(args.episodes, args.repeats)
     return 0
+
+
+def bench_tiers(episodes: int, repeats: int) -> None:
+    """Steps/s per tier, each in its own world, against the default tier's in the same process."""
+    loops: dict[str, Callable[[EnvConfig], int]] = {
+        "world floor": lambda c: world_floor(c, episodes),
+        "pf-fov": lambda c: pf_fov(c, episodes),
+        "hiding tracker": lambda c: hiding(c, episodes),
+        "env default (uniform)": lambda c: env_loop(c, episodes, True)[0],
+    }
+    print("per tier, low-level steps/s per core (CPU time), and the ratio to the default tier's:")
+    print(f"  {'tier':8s} " + " ".join(f"{name:>24s}" for name in loops))
+    base: dict[str, float] = {}
+    for tier in TIERS:
+        cfg = with_world(EnvConfig(), tier)
+        rates = {name: best_rate(lambda: loop(cfg), repeats)[0] for name, loop in loops.items()}
+        base = base or rates
+        print(f"  {tier:8s} " + " ".join(f"{rates[n]:11.0f} ({rates[n] / base[n]:.2f}x)".rjust(24) for n in loops))
 
 
 if __name__ == "__main__":

@@ -25,6 +25,10 @@ class ConfigError(ValueError):
 class WorldConfig:
     """The 2D world: bounds, agent, obstacles, enemies and their sensing (SPEC section 1)."""
 
+    preset: str = "default"
+    """The named tier these values came from: 'default', 'dense', 'swarm', 'fast' or 'mixed' (each map's tier
+    drawn from its seed); common/world_presets.py, docs/tiers.md. Set it with --world PRESET, which applies
+    the tier's values first so that other world options given with it still win."""
     bounds: tuple[float, float, float, float] = (-5.0, -5.0, 15.0, 15.0)
     """Workspace as (xmin, ymin, xmax, ymax) in m; walls stand at these bounds."""
     dt: float = 0.25
@@ -491,10 +495,12 @@ class LearnerConfig:
     """Zenoh session (the learner listens on zenoh.endpoint)."""
 
 
-def _from_mapping(cls: type[T], data: dict[str, Any], where: str) -> T:
-    """Build a dataclass from a (nested) TOML mapping, rejecting unknown keys with a clear message."""
+def _from_mapping(cls: type[T], data: dict[str, Any], where: str, base: T | None = None) -> T:
+    """Build a dataclass from a (nested) TOML mapping over ``base`` (default: ``cls()``), rejecting unknown
+    keys with a clear message."""
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: expected a table, got {type(data).__name__}")
+    base = cls() if base is None else base
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     kwargs: dict[str, Any] = {}
@@ -504,10 +510,29 @@ def _from_mapping(cls: type[T], data: dict[str, Any], where: str) -> T:
             raise ConfigError(f"{where}: unknown option {key!r}; known: {', '.join(sorted(fields))}")
         tp = hints[name]
         if dataclasses.is_dataclass(tp):
-            kwargs[name] = _from_mapping(tp, value, f"{where}.{key}")
+            kwargs[name] = _from_mapping(tp, value, f"{where}.{key}", getattr(base, name))
         else:
             kwargs[name] = _coerce(value, tp, f"{where}.{key}")
-    return cls(**kwargs)
+    return dataclasses.replace(base, **kwargs)
+
+
+def _world_presets_in(data: dict[str, Any]) -> set[str]:
+    """The ``preset`` values of every ``world`` table in a TOML mapping."""
+    found = set()
+    for key, value in data.items():
+        if isinstance(value, dict):
+            if key == "world" and isinstance(value.get("preset"), str):
+                found.add(value["preset"])
+            found |= _world_presets_in(value)
+    return found
+
+
+def _with_world(cfg: T, name: str, where: str = "--world") -> T:
+    from common.world_presets import PRESETS, with_world
+
+    if name not in PRESETS:
+        raise ConfigError(f"{where} must be one of {', '.join(map(repr, PRESETS))}, got {name!r}")
+    return with_world(cfg, name)
 
 
 def _coerce(value: Any, tp: Any, where: str) -> Any:
@@ -556,7 +581,11 @@ def load_toml(cls: type[T], path: str | Path) -> T:
         raise ConfigError(f"config file not found: {path}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
-    return _from_mapping(cls, data, str(path))
+    presets = _world_presets_in(data)
+    if len(presets) > 1:
+        raise ConfigError(f"{path}: more than one world preset ({', '.join(sorted(presets))})")
+    # A preset's values come first, so the file's other world options still win (as with --world).
+    return _from_mapping(cls, data, str(path), _with_world(cls(), presets.pop(), f"{path}: world.preset") if presets else None)
 
 
 #: The SPEC's short flags for both entry points, mapped onto the nested config fields.
@@ -568,8 +597,24 @@ def _expand_alias(arg: str) -> str:
     return ALIASES.get(name, name) + eq + value if arg.startswith("--") else arg
 
 
-CONFIG_HELP = "--config FILE (or --config=FILE): read the options from a TOML file first; those given here override it."
-"""What --help says about --config, which is read before tyro sees the command line."""
+CONFIG_HELP = (
+    "--config FILE (or --config=FILE): read the options from a TOML file first; those given here override it.\n"
+    "--world PRESET: the world tier ('default', 'dense', 'swarm', 'fast', 'mixed'; docs/tiers.md), applied "
+    "after --config and before the other options, which still win (the same as --...world.preset PRESET)."
+)
+"""What --help says about --config and --world, which are read before tyro sees the command line."""
+
+
+def _take_option(argv: list[str], flag: str) -> str | None:
+    """Remove ``flag VALUE`` (or ``flag=VALUE``) from ``argv`` and return VALUE; None when absent."""
+    i = next((i for i, a in enumerate(argv) if a.split("=", 1)[0] == flag), None)
+    if i is None:
+        return None
+    given = argv[i].partition("=")[2] if "=" in argv[i] else (argv[i + 1] if i + 1 < len(argv) else "")
+    if not given or given.startswith("--"):
+        raise ConfigError(f"{flag} needs a value")
+    del argv[i : i + (1 if "=" in argv[i] else 2)]
+    return given
 
 
 def parse_cli(cls: type[T], argv: list[str] | None, description: str) -> T:
@@ -586,14 +631,16 @@ def parse_cli(cls: type[T], argv: list[str] | None, description: str) -> T:
     repeated = next((f for f in flags if flags.count(f) > 1), None)
     if repeated:
         raise ConfigError(f"{repeated} is given more than once (the last would silently win); give all its values after one {repeated}")
-    default = cls()
-    if "--config" in flags:
-        i = next(i for i, a in enumerate(argv) if a.split("=", 1)[0] == "--config")
-        given = argv[i].partition("=")[2] if "=" in argv[i] else (argv[i + 1] if i + 1 < len(argv) else "")
-        if not given or given.startswith("--"):
-            raise ConfigError("--config needs a file")
-        default = load_toml(cls, given)
-        del argv[i : i + (1 if "=" in argv[i] else 2)]
+    config_file = _take_option(argv, "--config")
+    default = cls() if config_file is None else load_toml(cls, config_file)
+    world = _take_option(argv, "--world")
+    given = [a for a in argv if a.split("=", 1)[0].endswith("world.preset")]
+    if given:  # the field itself: the same as --world (tyro then sets the same name again)
+        if world is not None or len(given) > 1:
+            raise ConfigError("give the world preset once (--world PRESET)")
+        world = _take_option(list(argv), given[0].split("=", 1)[0])
+    if world is not None:
+        default = _with_world(default, world)
     cfg = tyro.cli(cls, args=argv, default=default, description=f"{description.rstrip()}\n\n{CONFIG_HELP}")
     validate(cfg)
     return cfg
@@ -661,9 +708,15 @@ def _methods() -> tuple[str, ...]:
     return METHODS
 
 
+def _presets() -> tuple[str, ...]:
+    from common.world_presets import PRESETS  # imports this module: read when a config is checked
+
+    return PRESETS
+
+
 _FIELD_RULES: dict[type, dict[str, Any]] = {
     WorldConfig: {
-        "bounds": _box, "dt": _positive, "max_steps": _at_least(1), "goal_radius": _positive,
+        "preset": lambda v: _one_of(*_presets())(v), "bounds": _box, "dt": _positive, "max_steps": _at_least(1), "goal_radius": _positive,
         "agent_radius": _positive, "v_max": _positive, "smoothing": _below_one,
         "n_obstacles": _span(0), "obstacle_radius": _span(0), "obstacle_vertices": _span(3), "n_enemies": _span(0),
         "fov_range": _positive, "ring_range": _at_least(0), "n_rays": _at_least(1),

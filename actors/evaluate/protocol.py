@@ -161,8 +161,11 @@ def _evaluate_locked(
                 f"{spec.name}: dropped from the results file: {d.torn} torn last line, {d.malformed} malformed rows, "
                 f"{d.duplicates} duplicates"
             )
-    reference = load_reference(cfg.reference)
-    if not reference:
+    preset = cfg.env.world.preset
+    reference = load_reference(cfg.reference) if preset == "default" else {}
+    if preset != "default":
+        notes.append(f"world tier {preset!r}: the paper measured the default world only, so its numbers are not shown")
+    elif not reference:
         notes.append(f"no reference table at {cfg.reference}: the paper's numbers are not shown")
     kept = {spec.name: [r for r in loaded[spec.name].rows if (r["map_seed"], r["episode_seed"]) in unit_set] for spec in specs}
     regrets = regret_to_oracle(kept, cfg.bootstrap_resamples, cfg.bootstrap_seed, cfg.confidence)

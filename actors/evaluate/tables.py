@@ -131,6 +131,7 @@ def summary_markdown(
     lines = [
         "# Evaluation summary",
         "",
+        f"World: `{cfg.env.world.preset}` (docs/tiers.md). "
         f"Protocol: map seeds {maps.start}..{maps.stop - 1} x episode seeds {eps.start}..{eps.stop - 1} "
         f"({len(maps) * len(eps)} episodes per method, the same for every method); code {git_revision()}. "
         f"Means with {level} intervals: Wilson for success and collision, a bootstrap resampling whole maps "
