@@ -39,8 +39,8 @@ from actors.env import HavenNavEnv
 from actors.policies.pf_fov import PotentialFieldPolicy
 from actors.tracker import HidingTracker
 from actors.world import World
-from common.config import EnvConfig, paper_env
-from common.world_presets import TIERS, with_world
+from common.config import EnvConfig, paper_env, with_world
+from common.world_presets import TIERS
 from common.geometry import (
     EnemyState,
     cast_rays,

@@ -14,6 +14,8 @@ import typing
 from pathlib import Path
 from typing import Any, TypeVar
 
+from common.world_presets import PRESETS, preset_world, train_counts
+
 T = TypeVar("T")
 
 
@@ -527,9 +529,33 @@ def _world_presets_in(data: dict[str, Any]) -> set[str]:
     return found
 
 
-def _with_world(cfg: T, name: str, where: str = "--world") -> T:
-    from common.world_presets import PRESETS, with_world
+def has_world(cfg: Any) -> bool:
+    """Whether config ``cfg`` holds a WorldConfig (what --world can set)."""
+    if isinstance(cfg, WorldConfig):
+        return True
+    return dataclasses.is_dataclass(cfg) and any(has_world(getattr(cfg, f.name)) for f in dataclasses.fields(cfg))
 
+
+def with_world(cfg: T, name: str) -> T:
+    """A copy of config ``cfg`` with every WorldConfig in it set to tier ``name`` (common/world_presets.py), and
+    every ActorConfig's training counts set to the tier's: what --world PRESET does before the other options."""
+    if isinstance(cfg, WorldConfig):
+        return preset_world(cfg, name)
+    if not dataclasses.is_dataclass(cfg):
+        return cfg
+    changes = {f.name: with_world(getattr(cfg, f.name), name) for f in dataclasses.fields(cfg)
+               if dataclasses.is_dataclass(getattr(cfg, f.name))}  # fmt: skip
+    if isinstance(cfg, ActorConfig):
+        spec = ActorConfig()
+        changes["train_obstacles"], changes["train_enemies"] = train_counts(
+            WorldConfig(), name, spec.train_obstacles, spec.train_enemies
+        )
+    return dataclasses.replace(cfg, **changes)
+
+
+def _with_world(cfg: T, name: str, where: str = "--world") -> T:
+    if not has_world(cfg):
+        raise ConfigError(f"{where}: this command builds no world of its own (it sets its worlds itself)")
     if name not in PRESETS:
         raise ConfigError(f"{where} must be one of {', '.join(map(repr, PRESETS))}, got {name!r}")
     return with_world(cfg, name)
@@ -597,12 +623,12 @@ def _expand_alias(arg: str) -> str:
     return ALIASES.get(name, name) + eq + value if arg.startswith("--") else arg
 
 
-CONFIG_HELP = (
-    "--config FILE (or --config=FILE): read the options from a TOML file first; those given here override it.\n"
+CONFIG_HELP = "--config FILE (or --config=FILE): read the options from a TOML file first; those given here override it."
+WORLD_HELP = (
     "--world PRESET: the world tier ('default', 'dense', 'swarm', 'fast', 'mixed'; docs/tiers.md), applied "
     "after --config and before the other options, which still win (the same as --...world.preset PRESET)."
 )
-"""What --help says about --config and --world, which are read before tyro sees the command line."""
+"""What --help says about --config and (where a world is built) --world, read before tyro sees the command line."""
 
 
 def _take_option(argv: list[str], flag: str) -> str | None:
@@ -641,7 +667,8 @@ def parse_cli(cls: type[T], argv: list[str] | None, description: str) -> T:
         world = _take_option(list(argv), given[0].split("=", 1)[0])
     if world is not None:
         default = _with_world(default, world)
-    cfg = tyro.cli(cls, args=argv, default=default, description=f"{description.rstrip()}\n\n{CONFIG_HELP}")
+    extra = f"{CONFIG_HELP}\n{WORLD_HELP}" if has_world(default) else CONFIG_HELP
+    cfg = tyro.cli(cls, args=argv, default=default, description=f"{description.rstrip()}\n\n{extra}")
     validate(cfg)
     return cfg
 
@@ -708,15 +735,9 @@ def _methods() -> tuple[str, ...]:
     return METHODS
 
 
-def _presets() -> tuple[str, ...]:
-    from common.world_presets import PRESETS  # imports this module: read when a config is checked
-
-    return PRESETS
-
-
 _FIELD_RULES: dict[type, dict[str, Any]] = {
     WorldConfig: {
-        "preset": lambda v: _one_of(*_presets())(v), "bounds": _box, "dt": _positive, "max_steps": _at_least(1), "goal_radius": _positive,
+        "preset": _one_of(*PRESETS), "bounds": _box, "dt": _positive, "max_steps": _at_least(1), "goal_radius": _positive,
         "agent_radius": _positive, "v_max": _positive, "smoothing": _below_one,
         "n_obstacles": _span(0), "obstacle_radius": _span(0), "obstacle_vertices": _span(3), "n_enemies": _span(0),
         "fov_range": _positive, "ring_range": _at_least(0), "n_rays": _at_least(1),

@@ -14,11 +14,11 @@ each tier), for training one policy on all of them.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, TypeVar
 
-from common.config import ActorConfig, WorldConfig
-
-_DEFAULT = WorldConfig()
+# This module knows the tiers, not the config classes (common.config applies them to whole configs): it
+# works on any world config of common.config.WorldConfig's shape, whose defaults are the default tier.
+W = TypeVar("W")
 
 TIERS: dict[str, dict[str, Any]] = {
     "default": {},
@@ -47,49 +47,32 @@ def _shifted(counts: tuple[int, int], default: tuple[int, int], tier: tuple[int,
     return lo, max(lo, counts[1] + tier[1] - default[1])
 
 
-def preset_world(world: WorldConfig, name: str) -> WorldConfig:
+def preset_world(world: W, name: str) -> W:
     """``world`` with tier ``name``'s fields (the other fields kept); ``mixed`` keeps the default's."""
     if name not in PRESETS:
         raise ValueError(f"unknown world preset {name!r}; known: {', '.join(PRESETS)}")
-    fields = {**{k: getattr(_DEFAULT, k) for t in TIERS.values() for k in t}, **TIERS.get(name, {})}
-    return dataclasses.replace(world, preset=name, **fields)
+    default = type(world)()
+    fields = {**{k: getattr(default, k) for t in TIERS.values() for k in t}, **TIERS.get(name, {})}
+    return dataclasses.replace(world, preset=name, **fields)  # type: ignore[type-var]
 
 
-def train_counts(name: str) -> tuple[tuple[int, int], tuple[int, int]]:
-    """Tier ``name``'s training (obstacle, enemy) count ranges: the SPEC's ranges moved to its counts."""
-    base = ActorConfig()
-    tier = preset_world(_DEFAULT, name)
-    return (
-        _shifted(base.train_obstacles, _DEFAULT.n_obstacles, tier.n_obstacles),
-        _shifted(base.train_enemies, _DEFAULT.n_enemies, tier.n_enemies),
-    )
+def train_counts(world: Any, name: str, obstacles: tuple[int, int], enemies: tuple[int, int]) -> tuple[tuple[int, int], tuple[int, int]]:
+    """Tier ``name``'s training (obstacle, enemy) count ranges: the default world's training ranges
+    ``obstacles`` and ``enemies`` moved to the tier's counts (``world``: any world config, for its type)."""
+    default = type(world)()
+    tier = preset_world(default, name)
+    return _shifted(obstacles, default.n_obstacles, tier.n_obstacles), _shifted(enemies, default.n_enemies, tier.n_enemies)
 
 
-def world_for_map(world: WorldConfig, map_seed: int) -> WorldConfig:
+def world_for_map(world: W, map_seed: int) -> W:
     """The world one map is built in: ``world`` itself, or under ``mixed`` the map's tier (its fields set,
     ``world``'s counts moved to the tier's as training's are)."""
-    if world.preset != MIXED:
+    if world.preset != MIXED:  # type: ignore[attr-defined]
         return world
+    default = type(world)()
     tier = preset_world(world, MIXED_TIERS[map_seed % len(MIXED_TIERS)])
-    return dataclasses.replace(
+    return dataclasses.replace(  # type: ignore[type-var]
         tier,
-        n_obstacles=_shifted(world.n_obstacles, _DEFAULT.n_obstacles, tier.n_obstacles),
-        n_enemies=_shifted(world.n_enemies, _DEFAULT.n_enemies, tier.n_enemies),
+        n_obstacles=_shifted(world.n_obstacles, default.n_obstacles, tier.n_obstacles),  # type: ignore[attr-defined]
+        n_enemies=_shifted(world.n_enemies, default.n_enemies, tier.n_enemies),  # type: ignore[attr-defined]
     )
-
-
-def with_world(cfg: Any, name: str) -> Any:
-    """A copy of config ``cfg`` with every WorldConfig in it set to tier ``name``, and every ActorConfig's
-    training counts set to the tier's (what --world PRESET does before the other options apply)."""
-    if isinstance(cfg, WorldConfig):
-        return preset_world(cfg, name)
-    if not dataclasses.is_dataclass(cfg):
-        return cfg
-    changes = {
-        f.name: with_world(getattr(cfg, f.name), name)
-        for f in dataclasses.fields(cfg)
-        if dataclasses.is_dataclass(getattr(cfg, f.name))
-    }
-    if isinstance(cfg, ActorConfig):
-        changes["train_obstacles"], changes["train_enemies"] = train_counts(name)
-    return dataclasses.replace(cfg, **changes)

@@ -16,10 +16,16 @@ from actors.env import HavenNavEnv
 from actors.evaluate.config import EvalConfig
 from actors.evaluate.protocol import main as eval_main
 from actors.world import World, generate_map
-from common.config import ActorConfig, ConfigError, EnvConfig, LearnerConfig, WorldConfig, load_toml, parse_cli
-from common.world_presets import MIXED_TIERS, PRESETS, TIERS, preset_world, train_counts, world_for_map
+from common.config import ActorConfig, ConfigError, EnvConfig, LearnerConfig, WorldConfig, load_toml, parse_cli, with_world
+from common.world_presets import MIXED_TIERS, PRESETS, TIERS, preset_world, world_for_map
 
 DEFAULT = WorldConfig()
+
+
+def train_counts(tier: str) -> tuple[tuple[int, int], tuple[int, int]]:
+    """What --world gives a training actor's counts."""
+    actor = with_world(ActorConfig(), tier)
+    return actor.train_obstacles, actor.train_enemies
 
 
 def enemy_steps(world: World) -> np.ndarray:

@@ -14,11 +14,10 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import signal
 import sys
-import threading
 
 from actors.bridge.config import BridgeConfig
+from actors.bridge.lifecycle import serve
 from actors.bridge.planner import make_selector
 from actors.bridge.ros2_runtime import Ros2Unavailable, import_rclpy
 from actors.bridge.zenoh_io import Bridge
@@ -80,34 +79,17 @@ def main(argv: list[str] | None = None) -> int:
         return run_rclpy(app, selector)
     keys = ", ".join(f"{name} {key!r}" for name, key in bridge.keys.items() if key)
     log.info("bridge: %s selector via %s; keys: %s", app.bridge.selector, app.zenoh.endpoint, keys)
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())  # a service manager's stop also stops the robot
-    sim_thread = None
+    robot = None
     if robot_session is not None:
         robot_cfg = sim_for_bridge(app.robot, app.bridge)
+        robot = lambda stop: run_sim_robot(robot_cfg, robot_session, stop)  # noqa: E731
 
-        def run_robot() -> None:
-            try:
-                run_sim_robot(robot_cfg, robot_session, stop)
-            finally:
-                stop.set()  # the episode is over: stop the bridge too
+    def close() -> None:
+        for s in (session, robot_session):
+            if s is not None:
+                s.close()
 
-        sim_thread = threading.Thread(target=run_robot, name="sim-robot", daemon=True)
-        sim_thread.start()
-    try:
-        stats = bridge.run(stop, app.max_periods)
-    except KeyboardInterrupt:
-        stats = bridge.stats
-    finally:
-        stop.set()
-        bridge.close()
-        if sim_thread is not None:
-            sim_thread.join(timeout=5.0)
-        session.close()
-        if robot_session is not None:
-            robot_session.close()
-    log.info("bridge: stopped; %s", dict(sorted(stats.items())))
-    return 0
+    return serve(bridge, app.max_periods, robot, close, log)
 
 
 if __name__ == "__main__":

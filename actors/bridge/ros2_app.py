@@ -4,11 +4,10 @@ a second node, composed (actors/bridge/ros2_transport.py is the bridge node, ros
 from __future__ import annotations
 
 import logging
-import signal
 import sys
-import threading
 from typing import Any
 
+from actors.bridge.lifecycle import serve
 from actors.bridge.planner import Selector
 from actors.bridge.ros2_robot import robot_ros2_config, run_ros2_sim_robot
 from actors.bridge.ros2_runtime import Ros2Unavailable
@@ -32,31 +31,14 @@ def run(app: Any, selector: Selector) -> int:
     bridge = Ros2Bridge(app.bridge, bridge_node.node, selector)
     topics = ", ".join(f"{name} {topic!r}" for name, topic in bridge.topics.items())
     log.info("bridge: %s selector as ROS 2 node %r; topics: %s", app.bridge.selector, bridge_node.node.get_fully_qualified_name(), topics)
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    sim_thread = None
+    robot = None
     if robot_node is not None:
         robot_cfg = sim_for_bridge(app.robot, app.bridge)
+        robot = lambda stop: run_ros2_sim_robot(robot_cfg, app.bridge.ros2, robot_node.node, stop)  # noqa: E731
 
-        def run_robot() -> None:
-            try:
-                run_ros2_sim_robot(robot_cfg, app.bridge.ros2, robot_node.node, stop)
-            finally:
-                stop.set()  # the episode is over: stop the bridge too
-
-        sim_thread = threading.Thread(target=run_robot, name="sim-robot", daemon=True)
-        sim_thread.start()
-    try:
-        stats = bridge.run(stop, app.max_periods)
-    except KeyboardInterrupt:
-        stats = bridge.stats
-    finally:
-        stop.set()
-        bridge.close()
-        if sim_thread is not None:
-            sim_thread.join(timeout=5.0)
+    def close() -> None:
         for node in (bridge_node, robot_node):
             if node is not None:
                 node.close()
-    log.info("bridge: stopped; %s", dict(sorted(stats.items())))
-    return 0
+
+    return serve(bridge, app.max_periods, robot, close, log)

@@ -20,8 +20,9 @@ class EvalConfig:
     """`python -m actors.evaluate`: run the SPEC section 5 protocol for several methods and summarize it."""
 
     methods: tuple[str, ...] = ()
-    """Methods to evaluate (registry names, see actors/policies); empty = every registered method that
-    builds without options (plus those given a --checkpoint)."""
+    """Methods to evaluate (registry names, see actors/policies), each also as LABEL=METHOD to run it under
+    another name (e.g. haven-mixed=haven with --checkpoint haven-mixed=FILE beside haven); empty = every
+    registered method that builds without options (plus those given a --checkpoint)."""
     maps: tuple[int, int] = FULL_MAPS
     """Map seeds [start, stop): 0..99 are the evaluation maps, disjoint from every training seed."""
     episodes: int = FULL_EPISODES

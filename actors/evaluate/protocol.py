@@ -42,12 +42,18 @@ class EvalReport:
     notes: list[str]
 
 
+ADDED_FIELDS = {"preset": "default"}
+"""Config fields added after results were recorded, with the value that reproduces those results: a record
+without the field matches it (so older results directories still resume)."""
+
+
 def _differences(recorded: Any, now: Any, path: str = "") -> list[str]:
     """The fields where two method descriptions differ, as 'path: recorded -> now' (dicts walked into).
     Only the fields of `now` count: a recorded field the method no longer depends on (the candidates of a
     low-level method's env, say) is not part of its configuration."""
     if isinstance(recorded, dict) and isinstance(now, dict):
-        return [d for key in sorted(now, key=str)
+        keys = [k for k in sorted(now, key=str) if k in recorded or k not in ADDED_FIELDS or ADDED_FIELDS[k] != now[k]]
+        return [d for key in keys
                 for d in _differences(recorded.get(key), now.get(key), f"{path}.{key}" if path else str(key))]  # fmt: skip
     return [] if recorded == now else [f"{path or 'description'}: recorded {recorded!r}, now {now!r}"]
 

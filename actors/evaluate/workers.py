@@ -32,6 +32,9 @@ class MethodSpec:
     """Everything a worker needs to build and run one method; `fingerprint` identifies its results."""
 
     name: str
+    """The row's label: the registry method, or the LABEL of a LABEL=METHOD entry."""
+    method: str
+    """The registry method."""
     kwargs: dict[str, Any]
     subgoal: bool
     env: EnvConfig
@@ -77,38 +80,41 @@ def build_methods(cfg: EvalConfig) -> tuple[list[MethodSpec], dict[str, Any], li
     Returns the specs, the built policies by name and notes on registered methods skipped by default.
     """
     options = parse_method_options(cfg)
-    names = list(cfg.methods)
+    # LABEL=METHOD evaluates a registry method under another name (two checkpoints of one method, say).
+    registry = dict(entry.partition("=")[::2] if "=" in entry else (entry, entry) for entry in cfg.methods)
+    names = list(registry)
     explicit = bool(names)
     if not explicit:
         names = [m for m in METHODS if m in LOW_LEVEL or m in options]
+        registry = {m: m for m in names}
     for name in names:
-        if name not in LOW_LEVEL and name not in SUBGOAL:
-            raise ConfigError(f"unknown method {name!r}; known: {', '.join(METHODS)}")
+        if registry[name] not in LOW_LEVEL and registry[name] not in SUBGOAL:
+            raise ConfigError(f"unknown method {registry[name]!r}; known: {', '.join(METHODS)}")
         if not METHOD_NAME.match(name):
             raise ConfigError(f"method name {name!r} cannot name a results file")
-    if len(set(names)) != len(names):
+    if len(registry) != len(cfg.methods or names):
         raise ConfigError(f"a method is listed twice: {', '.join(names)}")
     for name in options:
         if name not in names:
             raise ConfigError(f"--checkpoint/--option given for {name!r}, which is not evaluated ({', '.join(names)})")
     specs, policies, skipped = [], {}, []
     for name in names:
-        kwargs = options.get(name, {})
+        kwargs, method = options.get(name, {}), registry[name]
         try:
-            policy = make_policy(name, **kwargs)
+            policy = make_policy(method, **kwargs)
         except (ImportError, ValueError, TypeError, OSError) as exc:
             if explicit:
                 raise ConfigError(f"cannot build method {name!r}: {type(exc).__name__}: {exc}") from None
             skipped.append(f"{name} ({type(exc).__name__}: {exc})")
             continue
-        subgoal = is_subgoal_policy(name)
+        subgoal = is_subgoal_policy(method)
         env = policy_env(policy, cfg.env) if subgoal else cfg.env
         described = {k: (f"{v} (sha256 {_file_sha256(v)})" if k == "checkpoint" else v) for k, v in kwargs.items()}
         # What the results depend on: a low-level method sees only the world of the env config.
         env_part = to_dict(env) if subgoal else {"world": to_dict(env.world)}
-        description = {"method": name, "kwargs": described, "env": env_part}
+        description = {"method": method, "kwargs": described, "env": env_part}
         fingerprint = hashlib.sha256(json.dumps(description, sort_keys=True, default=repr).encode()).hexdigest()
-        specs.append(MethodSpec(name, kwargs, subgoal, env, fingerprint, description))
+        specs.append(MethodSpec(name, method, kwargs, subgoal, env, fingerprint, description))
         policies[name] = policy
     if not specs:
         raise ConfigError("no method to evaluate" + (f"; skipped: {'; '.join(skipped)}" if skipped else ""))
@@ -137,7 +143,7 @@ class Runner:
     def __init__(self, specs: Sequence[MethodSpec], policies: dict[str, Any] | None = None):
         self.specs = {s.name: s for s in specs}
         policies = policies or {}
-        self.policies = {s.name: policies[s.name] if s.name in policies else make_policy(s.name, **s.kwargs) for s in specs}
+        self.policies = {s.name: policies[s.name] if s.name in policies else make_policy(s.method, **s.kwargs) for s in specs}
         if "torch" in sys.modules:
             sys.modules["torch"].set_num_threads(1)
 
