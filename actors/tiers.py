@@ -34,6 +34,8 @@ class TiersConfig:
     """Methods (as for `actors eval --methods`, LABEL=METHOD included)."""
     checkpoint: tuple[str, ...] = ()
     """Per-method checkpoints as METHOD=PATH (or LABEL=PATH), the same in every tier."""
+    option: tuple[str, ...] = ()
+    """Per-method constructor options as METHOD.KEY=VALUE (e.g. oracle.lookahead=20), the same in every tier."""
     maps: tuple[int, int] = (0, 20)
     """Map seeds [start, stop) (evaluation maps; under `mixed`, seed mod 4 picks each map's tier)."""
     episodes: int = 10
@@ -57,7 +59,7 @@ def run(cfg: TiersConfig) -> dict[str, dict[str, MethodSummary]]:
     for tier in cfg.tiers or PRESETS:
         print(f"== tier {tier}", flush=True)
         eval_cfg = EvalConfig(
-            methods=cfg.methods, checkpoint=cfg.checkpoint, maps=cfg.maps, episodes=cfg.episodes,
+            methods=cfg.methods, checkpoint=cfg.checkpoint, option=cfg.option, maps=cfg.maps, episodes=cfg.episodes,
             workers=cfg.workers, out=str(Path(cfg.out) / tier), gallery_maps=cfg.gallery_maps,
             gallery_video=cfg.gallery_video, progress=cfg.progress, env=with_world(EnvConfig(), tier),
         )  # fmt: skip
