@@ -313,3 +313,20 @@ def test_gallery_video_animates_each_gallery_episode_and_the_summary_links_it(tm
         assert animation.n_frames > 1
     assert "gallery/pf-fov-map0.gif" in (tmp_path / "summary.md").read_text()
     assert not list((tmp_path / "gallery").glob(".*tmp*")), "no temporary picture is left behind"
+
+
+def test_a_moved_checkpoint_resumes_and_a_changed_one_is_refused(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    model = DTQN(ModelConfig())
+    first = tmp_path / "run-a" / "checkpoint.pt"
+    save_checkpoint(first, {"dqn": {"model": model_to_dict(model.cfg), "online": model.state_dict()}, "pipeline": pipeline_record(EnvConfig())})
+    cfg = lambda ckpt: tiny(tmp_path / "eval", methods=("haven",), maps=(0, 1), episodes=1, gallery_maps=(), checkpoint=(f"haven={ckpt}",))  # noqa: E731
+    assert evaluate(cfg(first)).ran == {"haven": 1}
+    moved = tmp_path / "run-b" / "checkpoint.pt"  # a renamed run directory: the same weights
+    moved.parent.mkdir()
+    first.rename(moved)
+    assert evaluate(cfg(moved)).skipped == {"haven": 1}
+    other = DTQN(ModelConfig())  # other weights under the old name
+    save_checkpoint(first, {"dqn": {"model": model_to_dict(other.cfg), "online": other.state_dict()}, "pipeline": pipeline_record(EnvConfig())})
+    with pytest.raises(ConfigError, match="another configuration"):
+        evaluate(cfg(first))

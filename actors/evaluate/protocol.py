@@ -8,6 +8,7 @@ import fcntl
 import importlib
 import json
 import os
+import re
 import sys
 import time
 from collections.abc import Sequence
@@ -47,6 +48,12 @@ ADDED_FIELDS = {"preset": "default"}
 without the field matches it (so older results directories still resume)."""
 
 
+def _content(checkpoint: Any) -> Any:
+    """The sha256 of a described checkpoint ('PATH (sha256 HEX)'), else the value itself."""
+    found = re.search(r"\(sha256 (\w+)\)$", checkpoint) if isinstance(checkpoint, str) else None
+    return found.group(1) if found else checkpoint
+
+
 def _differences(recorded: Any, now: Any, path: str = "") -> list[str]:
     """The fields where two method descriptions differ, as 'path: recorded -> now' (dicts walked into).
     Only the fields of `now` count: a recorded field the method no longer depends on (the candidates of a
@@ -55,6 +62,8 @@ def _differences(recorded: Any, now: Any, path: str = "") -> list[str]:
         keys = [k for k in sorted(now, key=str) if k in recorded or k not in ADDED_FIELDS or ADDED_FIELDS[k] != now[k]]
         return [d for key in keys
                 for d in _differences(recorded.get(key), now.get(key), f"{path}.{key}" if path else str(key))]  # fmt: skip
+    if path.endswith("checkpoint"):  # a checkpoint is its content: the same file moved is the same method
+        recorded, now = _content(recorded), _content(now)
     return [] if recorded == now else [f"{path or 'description'}: recorded {recorded!r}, now {now!r}"]
 
 
