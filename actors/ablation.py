@@ -23,11 +23,11 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from actors.evaluate import EvalConfig, MethodSummary, evaluate
+from actors.evaluate import EvalConfig, MethodSummary, evaluate, summary_command
 from common.checkpoint import CheckpointError, load_checkpoint
-from common.config import ConfigError, EnvConfig, method_env, paper_env, parse_cli
+from common.config import ConfigError, EnvConfig, method_env, paper_env
 from common.pipeline import env_from_record
-from common.runinfo import atomic_write_text, git_revision
+from common.runinfo import git_revision
 
 
 def _candidates(env: EnvConfig, **changes) -> EnvConfig:
@@ -154,22 +154,7 @@ def summary(cfg: AblationConfig, results: list[tuple[str, str, dict[str, MethodS
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    try:
-        cfg = parse_cli(AblationConfig, argv, __doc__)
-        results = run(cfg)
-    except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted: finished episodes are saved; rerun the same command to resume", file=sys.stderr)
-        return 130
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    text = summary(cfg, results)
-    atomic_write_text(out / "summary.md", text)
-    print(text)
-    return 0
+    return summary_command(AblationConfig, argv, __doc__, lambda cfg: summary(cfg, run(cfg)))
 
 
 if __name__ == "__main__":

@@ -16,9 +16,9 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from actors.evaluate import EvalConfig, MethodSummary, ResultsFileError, evaluate
-from common.config import ConfigError, EnvConfig, parse_cli, with_world
-from common.runinfo import atomic_write_text, git_revision
+from actors.evaluate import EvalConfig, MethodSummary, evaluate, summary_command
+from common.config import ConfigError, EnvConfig, with_world
+from common.runinfo import git_revision
 from common.world_presets import PRESETS
 
 
@@ -92,22 +92,7 @@ def summary(cfg: TiersConfig, results: dict[str, dict[str, MethodSummary]]) -> s
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    try:
-        cfg = parse_cli(TiersConfig, argv, __doc__)
-        results = run(cfg)
-    except (ConfigError, ResultsFileError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted: finished episodes are saved; rerun the same command to resume", file=sys.stderr)
-        return 130
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    text = summary(cfg, results)
-    atomic_write_text(out / "summary.md", text)
-    print(text)
-    return 0
+    return summary_command(TiersConfig, argv, __doc__, lambda cfg: summary(cfg, run(cfg)))
 
 
 if __name__ == "__main__":

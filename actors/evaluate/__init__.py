@@ -16,7 +16,7 @@ rendered episodes. See docs/evaluation.md.
 # paper's numbers), plots, protocol (the run and the command line).
 
 from actors.evaluate.config import FULL_EPISODES, FULL_MAPS, ORACLE, REDUCED_EPISODES, REDUCED_MAPS, EvalConfig, validate
-from actors.evaluate.protocol import EvalReport, evaluate, main, write_outputs
+from actors.evaluate.protocol import EvalReport, evaluate, main, summary_command, write_outputs
 from actors.evaluate.results import (
     ID_COLUMNS, METRIC_COLUMNS, TIMING_COLUMNS, LoadedRows, ResultsFileError, ResultsWriter, load_rows,
 )
@@ -34,7 +34,7 @@ __all__ = [
     "AUTHORS_SOURCE", "FULL_EPISODES", "FULL_MAPS", "ID_COLUMNS", "METRICS", "METRIC_COLUMNS", "ORACLE", "PAPER_NAMES",
     "PAPER_SOURCE", "REDUCED_EPISODES", "REDUCED_MAPS", "TIMING_COLUMNS", "EvalConfig", "EvalReport", "LoadedRows",
     "MethodSpec", "MethodSummary", "Metric", "MetricSummary", "Reference", "ResultsFileError", "ResultsWriter", "Runner",
-    "Task", "build_methods", "cluster_bootstrap_interval", "evaluate", "load_reference", "load_rows", "main",
+    "Task", "build_methods", "cluster_bootstrap_interval", "evaluate", "load_reference", "load_rows", "main", "summary_command",
     "method_label", "parse_method_options", "regret_to_oracle", "summarize", "summary_csv", "summary_latex",
     "summary_markdown", "validate", "wilson_interval", "write_outputs", "z_value",
 ]

@@ -11,9 +11,9 @@ import os
 import re
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from actors.evaluate.config import EvalConfig, validate
 from actors.evaluate.plots import plot_bars, plot_scatter
@@ -24,6 +24,8 @@ from actors.evaluate.tables import Reference, load_reference, summary_csv, summa
 from actors.evaluate.workers import MethodSpec, Task, build_methods, run_tasks
 from common.config import ConfigError, parse_cli, to_dict
 from common.runinfo import atomic_write_text, git_revision, write_run_record
+
+T = TypeVar("T")
 
 
 @dataclasses.dataclass
@@ -204,6 +206,27 @@ def write_outputs(
     if summaries:
         plot_bars(summaries, reference, out / "bars.png")
         plot_scatter(summaries, reference, out / "scatter.png")
+
+
+def summary_command(cls: type[T], argv: list[str] | None, description: str, run: Callable[[T], str]) -> int:
+    """The command line of a tool built on evaluations (actors.ablation, actors.tiers): parse ``cls``, let
+    ``run`` evaluate and return the summary, write it to OUT/summary.md and print it; 2 on a bad
+    configuration, 130 on Ctrl-C (finished episodes are kept)."""
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        cfg = parse_cli(cls, argv, description)
+        text = run(cfg)
+    except (ConfigError, ResultsFileError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted: finished episodes are saved; rerun the same command to resume", file=sys.stderr)
+        return 130
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "summary.md", text)
+    print(text)
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
