@@ -50,6 +50,7 @@ ROWS: tuple[tuple[str, str, Callable[[EnvConfig], EnvConfig], str], ...] = (
     ("default-H20", "default, with H = 20", lambda e: _candidates(e, decision_steps=20), ""),
     ("default+exposed6", "default, exposure and contact penalties x3 (w_exposed 6, w_collision 15)", lambda e: _reward(e, w_exposed=6.0, w_collision=15.0), "haven"),
     ("default+3step", "default, trained with 3-step returns (--actor.n-step 3)", lambda e: e, "haven"),
+    ("default+dqfd", "default, trained with oracle demonstrations (DQfD, --demos.path)", lambda e: e, "haven"),
 )  # fmt: skip
 """(directory, description, the row's env from the default one, the trained method of that pipeline)."""
 

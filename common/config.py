@@ -308,6 +308,24 @@ class DQNConfig:
 
 
 @dataclasses.dataclass
+class DemoConfig:
+    """Demonstrations seeding training, as in DQfD (Hester et al., 2018): a fixed set of the oracle's
+    decisions (`python -m actors.demos`) mixed into every batch, with a large-margin loss on them."""
+
+    path: str = ""
+    """Demonstration file written by `python -m actors.demos`; empty = none (the default run)."""
+    ratio: float = 0.25
+    """Fraction of each batch drawn uniformly from the demonstrations (the rest from the prioritized replay)."""
+    margin: float = 0.8
+    """Margin l of the supervised loss max_a [Q(h, a) + l [a != a_E]] - Q(h, a_E), over valid candidates."""
+    weight: float = 1.0
+    """Weight of that loss, averaged over a batch's demonstrations, beside the TD loss."""
+    pretrain_updates: int = 0
+    """Updates on demonstrations alone before any actor data is used (DQfD's pre-training). The actors start
+    after them, and they count against --max-minutes."""
+
+
+@dataclasses.dataclass
 class ReplayConfig:
     """Prioritized replay (SPEC section 3), independent of the learner."""
 
@@ -491,6 +509,8 @@ class LearnerConfig:
     """The Double-DQN update."""
     replay: ReplayConfig = dataclasses.field(default_factory=ReplayConfig)
     """Prioritized replay."""
+    demos: DemoConfig = dataclasses.field(default_factory=DemoConfig)
+    """Oracle demonstrations seeding training (off by default)."""
     actor: ActorConfig = dataclasses.field(default_factory=ActorConfig)
     """Actors spawned by --spawn-actors or --serial, and the env used for evaluation."""
     zenoh: ZenohConfig = dataclasses.field(default_factory=ZenohConfig)
@@ -773,6 +793,7 @@ _FIELD_RULES: dict[type, dict[str, Any]] = {
         "beta_updates": _at_least(0), "priority_eps": _positive, "min_size": _at_least(1),
         "samples_per_insert": _positive, "spi_tolerance": _at_least(0),
     },
+    DemoConfig: {"ratio": _below_one, "margin": _at_least(0), "weight": _at_least(0), "pretrain_updates": _at_least(0)},
     ActorConfig: {
         "policy": lambda v: _one_of(*_methods())(v),
         "episodes": _at_least(1), "map_seed_start": _at_least(0), "episode_seed": _at_least(0), "num": _at_least(1),
@@ -829,6 +850,8 @@ def _learner_run(cfg: LearnerConfig) -> str | None:
             return f"--actor.{name} is not for the learner's actors: they train with its weights (--evaluator adds the evaluator)"
     if cfg.serial and cfg.spawn_actors:
         return "--serial runs its one actor in this process: do not combine it with --spawn-actors"
+    if cfg.demos.pretrain_updates and not cfg.demos.path:
+        return "--demos.pretrain-updates needs demonstrations: give --demos.path (python -m actors.demos writes them)"
     return None
 
 

@@ -159,6 +159,8 @@ def run(cfg: LearnerConfig, stop: threading.Event) -> Learner:
         metrics = learner.metrics = MetricsSink(run_dir)
         learner.publish_weights()
         started = True
+        if learner.pretrain(stop):
+            learner.publish_weights()
         if cfg.serial:
             # The one place both sides meet in one process: the same Actor class, over a LocalLink.
             from actors.actor import Actor

@@ -6,6 +6,10 @@ use for initial priorities). The loss is importance-weighted: mean_b w_b l(y_b -
 l(d) = d^2 / 2 (the paper's MSE) or the Huber loss (equal to d^2 / 2 for |d| <= delta). The weights come
 from the replay already normalized (by their maximum, as in PER); they are used as given.
 
+Rows flagged as demonstrations add DQfD's large-margin loss (Hester et al., 2018), averaged over those rows:
+max_{valid a} [Q(h, a) + margin [a != a_E]] - Q(h, a_E). It is zero once the demonstrated candidate's value
+leads every other valid one by the margin, so it shapes the ranking without fixing the values' scale.
+
 Threading is the learner's business: nothing here calls ``torch.set_num_threads``.
 """
 
@@ -21,7 +25,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from common.config import DQNConfig
+from common.config import DemoConfig, DQNConfig
 from common.model import DTQN, batch_to_tensors, double_dqn_target, model_from_dict, model_to_dict
 
 
@@ -37,6 +41,8 @@ class UpdateResult:
     """Mean Q(h, a) over the batch, before the step."""
     grad_norm: float
     """Global gradient norm before clipping (NaN or inf: the step was skipped)."""
+    margin_loss: float = math.nan
+    """The large-margin loss over the batch's demonstrations (NaN: none in the batch)."""
 
 
 class DoubleDQN:
@@ -46,8 +52,9 @@ class DoubleDQN:
     finite is skipped (counted in ``skipped_steps``) so one bad batch cannot turn every weight into NaN.
     """
 
-    def __init__(self, online: DTQN, cfg: DQNConfig | None = None) -> None:
+    def __init__(self, online: DTQN, cfg: DQNConfig | None = None, demos: DemoConfig | None = None) -> None:
         self.cfg = cfg = cfg if cfg is not None else DQNConfig()
+        self.demos = demos if demos is not None else DemoConfig()
         if cfg.loss not in ("mse", "huber"):
             raise ValueError(f"DQNConfig.loss must be 'mse' or 'huber', got {cfg.loss!r}")
         if cfg.target_update not in ("hard", "polyak"):
@@ -68,21 +75,29 @@ class DoubleDQN:
         """Updates whose gradient was NaN or inf and that were therefore not applied."""
 
     def update(
-        self, batch: Mapping[str, np.ndarray | torch.Tensor], weights: np.ndarray | torch.Tensor
+        self,
+        batch: Mapping[str, np.ndarray | torch.Tensor],
+        weights: np.ndarray | torch.Tensor,
+        demo: np.ndarray | None = None,
     ) -> UpdateResult:
-        """One gradient step on a sampled batch (wire layout, SPEC section 4) with IS weights (B,).
+        """One gradient step on a sampled batch (wire layout, SPEC section 4) with IS weights (B,); ``demo``
+        (B,) bool flags the rows that are demonstrations (their action is the expert's).
 
-        Raises ValueError on a malformed batch or weights (nothing is changed then).
+        Raises ValueError on a malformed batch, weights or flags (nothing is changed then).
         """
         t = batch_to_tensors(batch, self.online.cfg)
         b = t["action"].shape[0]
         w = torch.as_tensor(weights, dtype=torch.float32)
         if tuple(w.shape) != (b,) or not bool(torch.isfinite(w).all()) or bool((w < 0).any()):
             raise ValueError(f"weights must be (B,) = ({b},), finite and non-negative; got shape {tuple(w.shape)}")
+        is_demo = torch.as_tensor(np.zeros(b, bool) if demo is None else np.asarray(demo, bool))
+        if tuple(is_demo.shape) != (b,):
+            raise ValueError(f"demo flags must be (B,) = ({b},), got shape {tuple(is_demo.shape)}")
 
         # The online net's next-state pass runs without a graph: folding it into the current pass (one 2B
         # forward) makes backward pay for B rows whose gradient is zero (bench/learner_throughput.py "dtqn-2B": slower).
-        q = self.online(t["obs"], t["pad_mask"]).gather(1, t["action"][:, None]).squeeze(1)
+        q_all = self.online(t["obs"], t["pad_mask"])
+        q = q_all.gather(1, t["action"][:, None]).squeeze(1)
         with torch.no_grad():
             next_q_online = self.online(t["next_obs"], t["next_pad_mask"])
             next_q_target = self.target(t["next_obs"], t["next_pad_mask"])
@@ -95,6 +110,13 @@ class DoubleDQN:
         else:
             per_sample = F.huber_loss(q, y, reduction="none", delta=self.cfg.huber_delta)
         loss = (w * per_sample).mean()
+        margin_loss = math.nan
+        if bool(is_demo.any()):
+            expert = F.one_hot(t["action"][is_demo], q_all.shape[1]).bool()
+            rival = (q_all[is_demo] + self.demos.margin * ~expert).masked_fill(~t["obs_mask"][is_demo].bool(), -math.inf)
+            margin = (rival.max(1).values - q[is_demo]).mean()
+            loss = loss + self.demos.weight * margin
+            margin_loss = float(margin.detach())
 
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -112,6 +134,7 @@ class DoubleDQN:
             loss=float(loss.detach()),
             mean_q=float(q.detach().mean()),
             grad_norm=grad_norm,
+            margin_loss=margin_loss,
         )
 
     @torch.no_grad()

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from common.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from common.config import LearnerConfig, method_env, to_dict, validate
+from common.config import ConfigError, LearnerConfig, method_env, to_dict, validate
 from common.features import feature_names
 from common.link import LearnerLink
 from common.model import model_to_dict
@@ -30,6 +30,7 @@ from common.pipeline import pipeline_record
 from common.wire import (
     REASONS, WireError, check_id, decode_episode, decode_transitions, encode_stats, encode_weights, item_shapes,
 )
+from learner.demos import DemoFileError, Demonstrations
 from learner.dqn import DoubleDQN
 from learner.replay import PrioritizedReplay, ReplayFileError, SamplesPerInsertLimiter
 
@@ -57,13 +58,24 @@ class Learner:
         self.env = method_env(cfg.actor.policy, cfg.actor.env)
         validate(cfg)  # what parse_cli checks, for configs built in code
         torch.manual_seed(cfg.seed)
-        self.dqn = DoubleDQN(build_model(cfg.model), cfg.dqn)
+        self.dqn = DoubleDQN(build_model(cfg.model), cfg.dqn, cfg.demos)
         self.k = cfg.model.history
         self.C = self.env.candidates.max_candidates
         shapes = item_shapes(n_candidates=self.C, history=self.k, n_features=cfg.model.n_features)
         self.fields = {name: (shape, dtype) for name, (dtype, shape) in shapes.items() if name != "priority"}
         self.replay = PrioritizedReplay(cfg.replay, self.fields, seed=cfg.seed)
         self.limiter = SamplesPerInsertLimiter.from_config(cfg.replay)
+        self.demos = None
+        self.demo_batch = 0
+        """Rows of each batch drawn from the demonstrations (the rest, and only they, count as replay samples)."""
+        if cfg.demos.path:
+            try:
+                self.demos = Demonstrations(cfg.demos.path, self.fields, pipeline_record(self.env), cfg.seed)
+            except DemoFileError as exc:
+                raise ConfigError(f"--demos.path: {exc}") from None
+            self.demo_batch = min(round(cfg.demos.ratio * cfg.dqn.batch_size), cfg.dqn.batch_size - 1)
+            log.info("%d demonstrations from %s, %d of every %d batch rows", len(self.demos), cfg.demos.path,
+                     self.demo_batch, cfg.dqn.batch_size)  # fmt: skip
         self.weights_version = 0
         self.received = 0
         self.accepted = 0
@@ -172,19 +184,49 @@ class Learner:
 
     # -- learning ------------------------------------------------------------------------------------------
     def train(self, max_updates: int = 8) -> int:
-        """Up to max_updates Double-DQN updates, as far as the limiter allows. Returns updates done."""
+        """Up to max_updates Double-DQN updates, as far as the limiter allows. Returns updates done.
+
+        With demonstrations each batch is ``demo_batch`` of them beside the replay's sample; the limiter and
+        the priorities see only the replay's rows."""
+        n_replay = self.cfg.dqn.batch_size - self.demo_batch
+        done = 0
+        while done < max_updates and len(self.replay) >= self.cfg.replay.min_size and self.limiter.can_sample(n_replay):
+            sample = self.replay.sample(n_replay)
+            items, weights, demo = sample.items, sample.weights, None
+            if self.demo_batch:
+                expert = self.demos.sample(self.demo_batch)
+                items = {name: np.concatenate([items[name], expert[name]]) for name in items}
+                weights = np.concatenate([weights, np.ones(self.demo_batch, np.float32)])
+                demo = np.arange(len(weights)) >= n_replay
+            result = self.dqn.update(items, weights, demo)
+            self.replay.update_priorities(sample.indices, sample.generations, result.td_errors[:n_replay])
+            self.limiter.on_sample(n_replay)
+            self._after_update(result)
+            done += 1
+        return done
+
+    def pretrain(self, stop=None) -> int:
+        """DQfD's pre-training: updates on demonstrations alone until ``demos.pretrain_updates`` are done
+        (a resumed run does only what is left). Returns updates done."""
+        todo = self.cfg.demos.pretrain_updates - self.dqn.updates if self.demos is not None else 0
         batch_size = self.cfg.dqn.batch_size
         done = 0
-        while done < max_updates and len(self.replay) >= self.cfg.replay.min_size and self.limiter.can_sample(batch_size):
-            sample = self.replay.sample(batch_size)
-            result = self.dqn.update(sample.items, sample.weights)
-            self.replay.update_priorities(sample.indices, sample.generations, result.td_errors)
-            self.limiter.on_sample(batch_size)
-            self.last_result = result
+        last = time.monotonic()
+        while done < todo and not (stop is not None and stop.is_set()) and not (
+            self.cfg.max_minutes and self.wall_minutes() >= self.cfg.max_minutes
+        ):
+            result = self.dqn.update(self.demos.sample(batch_size), np.ones(batch_size, np.float32), np.ones(batch_size, bool))
+            self._after_update(result)
             done += 1
-            if self.dqn.updates % self.cfg.publish_every == 0:
-                self.publish_weights()
+            if time.monotonic() - last >= self.cfg.progress_seconds:
+                last = time.monotonic()
+                log.info("pre-training on demonstrations: %d of %d updates, margin loss %.3g", done, todo, result.margin_loss)
         return done
+
+    def _after_update(self, result) -> None:
+        self.last_result = result
+        if self.dqn.updates % self.cfg.publish_every == 0:
+            self.publish_weights()
 
     # -- reporting ---------------------------------------------------------------------------------------------
     def wall_minutes(self) -> float:
@@ -217,6 +259,7 @@ class Learner:
             "losses/loss": r.loss if r else math.nan,
             "losses/mean_q": r.mean_q if r else math.nan,
             "losses/grad_norm": r.grad_norm if r else math.nan,
+            "losses/margin": r.margin_loss if r else math.nan,
             "charts/episodes": float(self.episodes),
             "charts/success": mean("success"),
             "charts/exposure": mean("exposure"),
@@ -267,6 +310,7 @@ class Learner:
                 "checkpoints_written": self.checkpoints_written,
             },
             "replay_file": None,
+            "demo_rng": self.demos.rng.bit_generator.state if self.demos is not None else None,
             "config": to_dict(self.cfg),
             "pipeline": pipeline_record(self.env),
         }
@@ -306,6 +350,8 @@ class Learner:
                 log.info("restored %d replay transitions from %s", len(self.replay), replay_name)
             except (ReplayFileError, FileNotFoundError) as exc:
                 log.warning("replay not restored (%s); starting with an empty buffer", exc)
+        if self.demos is not None and state.get("demo_rng") is not None:
+            self.demos.rng.bit_generator.state = state["demo_rng"]
         # Beta keeps annealing from where it was, even with a fresh buffer.
         self.replay.sample_calls = int(counters["replay_sample_calls"])
         log.info("resumed at update %d, weights v%d", self.dqn.updates, self.weights_version)

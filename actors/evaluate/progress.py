@@ -9,7 +9,8 @@ import time
 class Progress:
     """A rich progress bar with episodes/s and ETA; plain lines every 30 s when stderr is not a terminal."""
 
-    def __init__(self, total: int, enabled: bool):
+    def __init__(self, total: int, enabled: bool, label: str = "evaluating"):
+        self.label = label
         self.total, self.done, self.start, self.last_line = total, 0, time.perf_counter(), time.perf_counter()
         self.bar = None
         self.plain = False
@@ -23,11 +24,11 @@ class Progress:
             self.plain = True
             return
         self.bar = Progress(
-            TextColumn("evaluating"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
+            TextColumn(label), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
             TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=console,
         )
         self.bar.start()
-        self.task = self.bar.add_task("evaluating", total=total, rate="")
+        self.task = self.bar.add_task(label, total=total, rate="")
 
     def advance(self) -> None:
         self.done += 1
@@ -38,7 +39,7 @@ class Progress:
         elif self.plain and (now - self.last_line > 30 or self.done == self.total):
             self.last_line = now
             eta = (self.total - self.done) / rate
-            print(f"evaluating: {self.done}/{self.total}, {rate:.1f} ep/s, ETA {eta:.0f} s", file=sys.stderr, flush=True)
+            print(f"{self.label}: {self.done}/{self.total}, {rate:.1f} ep/s, ETA {eta:.0f} s", file=sys.stderr, flush=True)
 
     def close(self) -> None:
         if self.bar is not None:

@@ -1,0 +1,181 @@
+"""Oracle demonstrations (DQfD): recorded by `python -m actors.demos` in real worlds, checked and sampled by
+the learner, and the large-margin loss of the Double-DQN update on real torch models."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import threading
+
+import numpy as np
+import pytest
+import torch
+
+from actors.demos import DemosConfig, main as demos_main, record
+from common.config import ActorConfig, ConfigError, DemoConfig, EnvConfig, LearnerConfig, WorldConfig, parse_cli
+from common.link import LocalLink
+from common.networks import build_model
+from learner.__main__ import run
+from learner.demos import DemoFileError, Demonstrations
+from learner.dqn import DoubleDQN
+from learner.learner import Learner
+from tests.test_training import small_config
+
+SHORT_WORLD = WorldConfig(max_steps=120)
+
+
+def demos_config(out, **overrides) -> DemosConfig:
+    """Two short oracle episodes: enough decisions to check, a few seconds of CPU."""
+    actor = ActorConfig(env=EnvConfig(world=SHORT_WORLD))
+    return dataclasses.replace(DemosConfig(out=str(out), episodes=2, workers=1, progress=False, actor=actor), **overrides)
+
+
+@pytest.fixture(scope="module")
+def demo_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("demos") / "oracle.npz"
+    summary = record(demos_config(path))
+    return path, summary
+
+
+def learner_for(run_dir, demo_path, **demos) -> Learner:
+    cfg = small_config(run_dir, demos=DemoConfig(path=str(demo_path), **demos))
+    cfg = dataclasses.replace(cfg, actor=dataclasses.replace(cfg.actor, env=EnvConfig(world=SHORT_WORLD)))
+    return Learner(cfg, LocalLink(), run_dir)
+
+
+def rewrite(src, dst, change) -> None:
+    """A copy of demonstration file ``src`` with ``change(arrays, meta)`` applied."""
+    with np.load(src) as archive:
+        arrays = {name: archive[name].copy() for name in archive.files}
+    meta = json.loads(str(arrays.pop("meta")))
+    change(arrays, meta)
+    np.savez(dst, meta=np.array(json.dumps(meta)), **arrays)
+
+
+def test_recorded_demonstrations_are_valid_oracle_decisions_on_training_maps(demo_file, tmp_path):
+    path, summary = demo_file
+    learner = learner_for(tmp_path / "run", path)
+    demos = learner.demos
+    assert len(demos) == summary["transitions"] > 2
+    assert demos.meta["episodes"] == 2 and (path.parent / "run-demos.json").exists()
+    items = demos.items
+    rows = np.arange(len(demos))
+    assert items["obs_mask"][rows, items["action"]].all()  # the expert chose a valid candidate every time
+    assert items["terminal"].sum() + items["truncated"].sum() == 2  # each episode ends once
+    lo, hi = demos.meta["config"]["actor"]["train_map_seeds"]
+    assert lo >= 1000  # training maps, never the evaluation (0..99) or validation (100..199) ones
+    batch = demos.sample(16)
+    assert all(batch[name].shape[1:] == items[name].shape[1:] and len(batch[name]) == 16 for name in items)
+
+
+def test_the_file_does_not_depend_on_the_worker_count(demo_file, tmp_path):
+    path, _ = demo_file
+    other = tmp_path / "two-workers.npz"
+    record(demos_config(other, workers=2))
+    with np.load(path) as a, np.load(other) as b:
+        for name in a.files:
+            if name != "meta":
+                np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda a, m: m.update(version=99), "version"),
+        (lambda a, m: m["pipeline"]["candidates"].update(decision_steps=20), "another pipeline"),
+        (lambda a, m: a["item/obs"].__setitem__((0, 0, 0, 0), np.nan), "NaN"),
+        (lambda a, m: a.__setitem__("item/obs", a["item/obs"][:, :, :, :5]), "obs is float32"),
+        (lambda a, m: a.__setitem__("item/action", np.full_like(a["item/action"], 99)), "not a valid candidate"),
+        (lambda a, m: a.pop("item/reward"), "item/reward"),
+    ],
+    ids=["version", "pipeline", "nan", "shape", "action", "missing"],
+)
+def test_a_demonstration_file_that_does_not_fit_is_refused_whole(demo_file, tmp_path, change, message):
+    path, _ = demo_file
+    bad = tmp_path / "bad.npz"
+    rewrite(path, bad, change)
+    with pytest.raises(ConfigError, match=message):
+        learner_for(tmp_path / "run", bad)
+
+
+def test_garbage_and_missing_files_are_clear_errors(tmp_path):
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not a zip archive")
+    with pytest.raises(ConfigError, match="not a readable demonstration file"):
+        learner_for(tmp_path / "a", junk)
+    with pytest.raises(ConfigError, match="not a readable demonstration file"):
+        learner_for(tmp_path / "b", tmp_path / "missing.npz")
+    with pytest.raises(DemoFileError):
+        Demonstrations(junk, {}, {}, 0)
+
+
+def test_the_margin_loss_makes_the_demonstrated_candidate_the_greedy_one(demo_file, tmp_path):
+    path, _ = demo_file
+    torch.manual_seed(0)
+    learner = learner_for(tmp_path, path)
+    items = learner.demos.items
+    n = len(learner.demos)
+    dqn = DoubleDQN(build_model(learner.cfg.model), learner.cfg.dqn, DemoConfig(margin=0.8, weight=10.0))
+
+    def greedy_agrees() -> float:
+        with torch.no_grad():
+            q = dqn.online(torch.as_tensor(items["obs"]), torch.as_tensor(items["pad_mask"]).bool())
+        q = q.masked_fill(~torch.as_tensor(items["obs_mask"]).bool(), -torch.inf)
+        return float((q.argmax(1).numpy() == items["action"]).mean())
+
+    before = greedy_agrees()
+    first = dqn.update(items, np.ones(n, np.float32), np.ones(n, bool))
+    for _ in range(150):
+        last = dqn.update(items, np.ones(n, np.float32), np.ones(n, bool))
+    assert last.margin_loss < first.margin_loss
+    after = greedy_agrees()
+    assert after >= 0.9 and after > before
+    plain = dqn.update(items, np.ones(n, np.float32))
+    assert np.isnan(plain.margin_loss)  # no demonstrations in the batch: no margin term
+    with pytest.raises(ValueError, match="demo flags"):
+        dqn.update(items, np.ones(n, np.float32), np.ones(n + 1, bool))
+
+
+def test_mixed_batches_and_pretraining(demo_file, tmp_path):
+    path, _ = demo_file
+    learner = learner_for(tmp_path / "run", path, ratio=0.25, pretrain_updates=7)
+    assert learner.demo_batch == 16  # a quarter of the default 64
+    assert learner.pretrain() == 7 and learner.dqn.updates == 7
+    assert learner.pretrain() == 0  # done once: a resumed run does not pre-train again
+    assert not np.isnan(learner.last_result.margin_loss)
+    assert learner.limiter.samples == 0  # pre-training samples no replay
+
+    # Fill the replay with the demonstrations' own rows (as if actors had sent them), then train mixed.
+    items = {name: learner.demos.items[name] for name in learner.fields}
+    while len(learner.replay) < learner.cfg.replay.min_size:
+        learner.replay.add(items, np.ones(len(items["action"]), np.float32))
+        learner.limiter.on_insert(len(items["action"]))
+    done = learner.train(max_updates=3)
+    assert done >= 1
+    assert learner.limiter.samples == done * 48  # only the replay's rows count as its samples
+
+
+def test_pretraining_happens_before_the_actor_and_resume_keeps_the_count(demo_file, tmp_path):
+    path, _ = demo_file
+    cfg = small_config(tmp_path / "run", serial=True, max_updates=12, demos=DemoConfig(path=str(path), pretrain_updates=10))
+    cfg = dataclasses.replace(cfg, actor=dataclasses.replace(cfg.actor, env=EnvConfig(world=SHORT_WORLD)))
+    first = run(cfg, threading.Event())
+    assert first.dqn.updates == 12 and first.demos is not None
+    resumed = run(dataclasses.replace(cfg, resume=True, max_updates=14), threading.Event())
+    assert resumed.dqn.updates == 14  # no second pre-training
+
+
+def test_config_and_command_line_errors(demo_file, tmp_path, capsys):
+    path, _ = demo_file
+    with pytest.raises(ConfigError, match="--demos.pretrain-updates needs demonstrations"):
+        parse_cli(LearnerConfig, ["--demos.pretrain-updates", "5"], "")
+    with pytest.raises(ConfigError, match="--demos.ratio"):
+        parse_cli(LearnerConfig, ["--demos.ratio", "1.0"], "")
+    assert demos_main(["--out", str(path)]) == 2
+    assert "exists" in capsys.readouterr().err
+    assert demos_main(["--out", str(tmp_path / "x.npz"), "--actor.policy", "lstm"]) == 2
+    assert "the oracle demonstrates" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        demos_main(["--help"])
+    out = capsys.readouterr().out
+    assert "--episodes" in out and "--actor.train-map-seeds" in out
