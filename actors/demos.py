@@ -4,20 +4,20 @@ The demonstrator is the fair oracle (SPEC section 8): at each decision it clones
 noise and tries every valid candidate, so it knows the present and the dynamics, never the future. Its
 episodes are drawn like a training actor's (training map seeds, the widened obstacle and enemy counts, the
 env the method trains in) from ``seed``, and every decision becomes one transition in the learner's replay
-layout (the training actors' adder, n = 1). The file is one compressed .npz (``item/<name>`` arrays and a JSON
-``meta`` with the pipeline, the config and the oracle's own success and exposure), written atomically
-with ``run-demos.json`` (config, git revision, packages) beside it. The learner reads it with
-``--demos.path`` (learner/demos.py) and checks it fits the run. The oracle is slow (about 90 ms per decision
-on one core): 400 episodes take about 6 minutes on 2 workers. An interrupted run writes nothing; rerun it.
+layout (the training actors' adder, n = 1). The file (common/demo_file.py) holds them with a
+``meta`` record of the pipeline, the config and the oracle's own success and exposure, and
+``run-demos.json`` (config, git revision, packages) goes beside it. The learner reads it with
+``--demos.path`` (learner/demos.py) and checks it fits the run. The oracle tries every candidate at every
+decision: 1,500 episodes of the default world's training ranges took 7 minutes on this machine's 2 workers
+(the summary line prints the time). An interrupted run writes nothing; rerun it.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import io
-import json
 import multiprocessing as mp
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -29,14 +29,12 @@ from actors.policies.oracle import OraclePolicy
 from actors.rollout import make_env
 from common.config import ActorConfig, ConfigError, method_env, parse_cli, to_dict
 from common.features import feature_names
-from common.files import atomic_write, check_writable_file
+from common.demo_file import write_demo_file
+from common.files import check_writable_file
 from common.pipeline import pipeline_record
 from common.runinfo import git_revision, write_run_record
 from common.wire import item_shapes
 
-FORMAT = "haven-demos"
-VERSION = 1
-"""What learner/demos.py reads (it checks both)."""
 DEMONSTRABLE = ("haven", "haven-k1", "haven-paper", "lstm-mpc")
 """The methods the learner trains that choose subgoals in HavenNav, where the oracle can act."""
 
@@ -109,6 +107,7 @@ def check(cfg: DemosConfig) -> None:
 def record(cfg: DemosConfig) -> dict[str, float | int]:
     """Record every episode and write the file; returns what the summary line says."""
     check(cfg)
+    started = time.perf_counter()
     tasks = [(cfg, i, m, e) for i, (m, e) in enumerate(episode_seeds(cfg))]
     results: list = [None] * len(tasks)
     progress = Progress(len(tasks), cfg.progress, "demonstrating")
@@ -129,22 +128,19 @@ def record(cfg: DemosConfig) -> dict[str, float | int]:
     shapes = item_shapes(n_candidates=env.candidates.max_candidates, history=env.candidates.history,
                          n_features=len(feature_names(env.candidates.features)))  # fmt: skip
     arrays = {
-        f"item/{name}": np.concatenate([items[name] for items, _ in results]).astype(dtype, copy=False)
+        name: np.concatenate([items[name] for items, _ in results]).astype(dtype, copy=False)
         for name, (dtype, _) in shapes.items() if name != "priority"
     }  # fmt: skip
     metrics = [m for _, m in results]
     summary = {
         "episodes": len(results),
-        "transitions": int(len(arrays["item/action"])),
+        "transitions": int(len(arrays["action"])),
         "oracle_success": float(np.mean([m["success"] for m in metrics])),
         "oracle_exposure": float(np.mean([m["exposure"] for m in metrics])),
+        "minutes": (time.perf_counter() - started) / 60,
     }
-    meta = {"format": FORMAT, "version": VERSION, "pipeline": pipeline_record(env), "config": to_dict(cfg),
-            "git_revision": git_revision(), **summary}  # fmt: skip
-    buffer = io.BytesIO()
-    np.savez_compressed(buffer, meta=np.array(json.dumps(meta)), **arrays)
-    with atomic_write(cfg.out) as f:
-        f.write(buffer.getvalue())
+    meta = {"pipeline": pipeline_record(env), "config": to_dict(cfg), "git_revision": git_revision(), **summary}
+    write_demo_file(cfg.out, arrays, meta)
     write_run_record(Path(cfg.out).parent, to_dict(cfg), "demos")
     return summary
 
@@ -160,7 +156,8 @@ def main(argv: list[str] | None = None) -> int:
         print("interrupted: nothing written; rerun the command", file=sys.stderr)
         return 130
     print(f"{cfg.out}: {summary['transitions']} transitions from {summary['episodes']} oracle episodes "
-          f"(oracle success {summary['oracle_success']:.3f}, exposure {summary['oracle_exposure']:.2f} s)")  # fmt: skip
+          f"(oracle success {summary['oracle_success']:.3f}, exposure {summary['oracle_exposure']:.2f} s) "
+          f"in {summary['minutes']:.1f} min on {cfg.workers} workers")  # fmt: skip
     return 0
 
 

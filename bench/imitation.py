@@ -13,11 +13,11 @@ exposure; docs/method.md reads the figures.
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
 import torch
 
+from common.demo_file import read_demo_file
 from common.networks import load_dtqn
 
 
@@ -27,9 +27,8 @@ def main() -> None:
     parser.add_argument("checkpoints", nargs="+", help="DTQN checkpoints to compare")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    with np.load(args.demos) as archive:
-        items = {name.removeprefix("item/"): archive[name] for name in archive.files if name.startswith("item/")}
-        names = json.loads(str(archive["meta"]))["pipeline"]["feature_names"]
+    meta, items = read_demo_file(args.demos)
+    names = meta["pipeline"]["feature_names"]
     action, mask = items["action"], items["obs_mask"].astype(bool)
     to_goal = items["obs"][:, :, -1, names.index("d_cand_goal")]
     goal = np.where(mask, to_goal, np.inf).argmin(1)

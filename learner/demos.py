@@ -1,29 +1,22 @@
 """Demonstrations for the learner (DQfD): a fixed set of expert transitions, sampled uniformly beside the replay.
 
-The file is what `python -m actors.demos` writes: an .npz with one array per replay field (``item/<name>``)
-and a JSON ``meta`` naming its format, the pipeline it was recorded in and how it was made. It is checked
-whole before training starts: the fields, shapes and dtypes the learner stores, the pipeline the learner
-trains in, finite features and rewards, and an expert action that is a valid candidate. A file that fails
-any check is refused with what is wrong; it is never partly used.
+The file (common/demo_file.py) is checked whole before training starts: the fields, shapes and dtypes the
+learner stores, the pipeline the learner trains in, finite features and rewards, and an expert action that
+is a valid candidate. A file that fails any check is refused with what is wrong; it is never partly used.
 """
 
 from __future__ import annotations
 
 import json
-import zipfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-FORMAT = "haven-demos"
-VERSION = 1
+from common.demo_file import DemoFileError, read_demo_file
+
 FieldSpec = Mapping[str, tuple[tuple[int, ...], np.dtype]]
-
-
-class DemoFileError(ValueError):
-    """A demonstration file that cannot be used by this learner."""
 
 
 def _json_equal(a: Any, b: Any) -> bool:
@@ -36,20 +29,7 @@ class Demonstrations:
     def __init__(self, path: str | Path, fields: FieldSpec, pipeline: Mapping[str, Any], seed: int) -> None:
         """Load and check ``path`` against the learner's replay ``fields`` and its ``pipeline`` record."""
         self.path = Path(path)
-        try:
-            with np.load(self.path, allow_pickle=False) as archive:
-                arrays = {name: archive[name] for name in archive.files}
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-            raise DemoFileError(f"{self.path}: not a readable demonstration file ({exc})") from None
-        try:
-            self.meta = json.loads(str(arrays.pop("meta")))
-        except (KeyError, ValueError) as exc:
-            raise DemoFileError(f"{self.path}: no readable 'meta' record ({exc})") from None
-        if self.meta.get("format") != FORMAT or self.meta.get("version") != VERSION:
-            raise DemoFileError(
-                f"{self.path}: format {self.meta.get('format')!r} version {self.meta.get('version')!r}, "
-                f"this learner reads {FORMAT!r} version {VERSION}"
-            )
+        self.meta, arrays = read_demo_file(self.path)
         if not _json_equal(self.meta.get("pipeline"), pipeline):
             raise DemoFileError(
                 f"{self.path} was recorded in another pipeline than the one this run trains in; record it with "
@@ -61,10 +41,9 @@ class Demonstrations:
     def _check_items(self, arrays: dict[str, np.ndarray], fields: FieldSpec) -> dict[str, np.ndarray]:
         items = {}
         for name, (shape, dtype) in fields.items():
-            key = f"item/{name}"
-            if key not in arrays:
-                raise DemoFileError(f"{self.path}: no {key!r} array")
-            a = arrays[key]
+            if name not in arrays:
+                raise DemoFileError(f"{self.path}: no {f'item/{name}'!r} array")
+            a = arrays[name]
             if a.dtype != np.dtype(dtype) or a.shape[1:] != tuple(shape):
                 raise DemoFileError(
                     f"{self.path}: {name} is {a.dtype}{list(a.shape[1:])} per transition, the learner stores "
@@ -77,11 +56,8 @@ class Demonstrations:
         for name, a in items.items():
             if a.dtype.kind == "f" and not np.isfinite(a).all():
                 raise DemoFileError(f"{self.path}: {name} holds NaN or inf")
-        action = items["action"]
-        rows = np.arange(len(action))
-        if (action < 0).any() or (action >= items["obs_mask"].shape[1]).any() or not items["obs_mask"][
-            rows, np.clip(action, 0, items["obs_mask"].shape[1] - 1)
-        ].all():
+        action, mask = items["action"], items["obs_mask"]
+        if ((action < 0) | (action >= mask.shape[1])).any() or not mask[np.arange(len(action)), action].all():
             raise DemoFileError(f"{self.path}: an expert action is not a valid candidate of its decision")
         return items
 

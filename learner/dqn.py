@@ -113,7 +113,7 @@ class DoubleDQN:
         margin_loss = math.nan
         if bool(is_demo.any()):
             expert = F.one_hot(t["action"][is_demo], q_all.shape[1]).bool()
-            rival = (q_all[is_demo] + self.demos.margin * ~expert).masked_fill(~t["obs_mask"][is_demo].bool(), -math.inf)
+            rival = (q_all[is_demo] + self.demos.margin * ~expert).masked_fill(~t["obs_mask"][is_demo], -math.inf)
             margin = (rival.max(1).values - q[is_demo]).mean()
             loss = loss + self.demos.weight * margin
             margin_loss = float(margin.detach())

@@ -30,7 +30,8 @@ from common.pipeline import pipeline_record
 from common.wire import (
     REASONS, WireError, check_id, decode_episode, decode_transitions, encode_stats, encode_weights, item_shapes,
 )
-from learner.demos import DemoFileError, Demonstrations
+from common.demo_file import DemoFileError
+from learner.demos import Demonstrations
 from learner.dqn import DoubleDQN
 from learner.replay import PrioritizedReplay, ReplayFileError, SamplesPerInsertLimiter
 

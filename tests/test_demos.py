@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from actors.demos import DemosConfig, main as demos_main, record
+from actors.demos import DemosConfig, episode_seeds, main as demos_main, record, record_episode
 from common.config import ActorConfig, ConfigError, DemoConfig, EnvConfig, LearnerConfig, WorldConfig, parse_cli
 from common.link import LocalLink
 from common.networks import build_model
@@ -62,8 +62,11 @@ def test_recorded_demonstrations_are_valid_oracle_decisions_on_training_maps(dem
     rows = np.arange(len(demos))
     assert items["obs_mask"][rows, items["action"]].all()  # the expert chose a valid candidate every time
     assert items["terminal"].sum() + items["truncated"].sum() == 2  # each episode ends once
-    lo, hi = demos.meta["config"]["actor"]["train_map_seeds"]
-    assert lo >= 1000  # training maps, never the evaluation (0..99) or validation (100..199) ones
+    seeds = episode_seeds(demos_config(path))
+    assert all(m >= 1000 for m, _ in seeds)  # training maps, never the evaluation (0..99) or validation ones
+    first, _ = record_episode(demos_config(path), *seeds[0])  # the file's first episode, recorded again
+    for name in learner.fields:
+        np.testing.assert_array_equal(items[name][: len(first["action"])], first[name], err_msg=name)
     batch = demos.sample(16)
     assert all(batch[name].shape[1:] == items[name].shape[1:] and len(batch[name]) == 16 for name in items)
 

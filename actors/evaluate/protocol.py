@@ -208,20 +208,28 @@ def write_outputs(
         plot_scatter(summaries, reference, out / "scatter.png")
 
 
-def summary_command(cls: type[T], argv: list[str] | None, description: str, run: Callable[[T], str]) -> int:
-    """The command line of a tool built on evaluations (actors.ablation, actors.tiers): parse ``cls``, let
-    ``run`` evaluate and return the summary, write it to OUT/summary.md and print it; 2 on a bad
-    configuration, 130 on Ctrl-C (finished episodes are kept)."""
-    argv = sys.argv[1:] if argv is None else argv
+def _run_command(cls: type[T], argv: list[str] | None, description: str, run: Callable[[T], Any]) -> tuple[T, Any] | int:
+    """Parse ``cls`` from ``argv`` and ``run`` it: (config, result), or the exit code after a one-line
+    message: 2 on a bad configuration, 130 on Ctrl-C (finished episodes are kept)."""
     try:
-        cfg = parse_cli(cls, argv, description)
-        text = run(cfg)
+        cfg = parse_cli(cls, sys.argv[1:] if argv is None else argv, description)
+        return cfg, run(cfg)
     except (ConfigError, ResultsFileError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted: finished episodes are saved; rerun the same command to resume", file=sys.stderr)
         return 130
+
+
+def summary_command(cls: type[T], argv: list[str] | None, description: str, run: Callable[[T], str]) -> int:
+    """The command line of a tool built on evaluations (actors.ablation, actors.tiers): parse ``cls``, let
+    ``run`` evaluate and return the summary, write it to OUT/summary.md and print it; 2 on a bad
+    configuration, 130 on Ctrl-C (finished episodes are kept)."""
+    done = _run_command(cls, argv, description, run)
+    if isinstance(done, int):
+        return done
+    cfg, text = done
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "summary.md", text)
@@ -231,16 +239,10 @@ def summary_command(cls: type[T], argv: list[str] | None, description: str, run:
 
 def main(argv: list[str] | None = None) -> int:
     """Command line: parse an EvalConfig, run, print the table; 2 on a bad configuration, 1 if episodes failed."""
-    argv = sys.argv[1:] if argv is None else argv
-    try:
-        cfg = parse_cli(EvalConfig, argv, importlib.import_module("actors.evaluate").__doc__)
-        report = evaluate(cfg)
-    except (ConfigError, ResultsFileError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted: finished episodes are saved; rerun the same command to resume", file=sys.stderr)
-        return 130
+    done = _run_command(EvalConfig, argv, importlib.import_module("actors.evaluate").__doc__, evaluate)
+    if isinstance(done, int):
+        return done
+    cfg, report = done
     out = Path(cfg.out)
     ran = sum(report.ran.values())
     print((out / "summary.md").read_text().split("\n## ")[0].strip())
