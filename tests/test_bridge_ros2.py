@@ -312,7 +312,9 @@ def test_frames_and_topics_are_the_configured_ones(ros_node) -> None:
         robot.create_subscription(String, "/robot7/haven/status", lambda m: statuses.append(json.loads(m.data)), qos("reliable", 10))
         cloud = robot.create_publisher(PointCloud2, "/robot7/lidar/points", qos("best-effort", 5))
         odom = robot.create_publisher(Odometry, "/odometry/filtered", qos("reliable", 5))  # reliable into best effort
-        wait_until(lambda: cloud.get_subscription_count() and odom.get_subscription_count(), "discovery")
+        # Both directions: the status is published once, and a reliable writer drops it for a reader it has not met.
+        wait_until(lambda: cloud.get_subscription_count() and odom.get_subscription_count()
+                   and all(bridge.node.count_subscribers(bridge.topics[name]) for name in ("status", "cmd_vel")), "discovery")
         in_map_frame = odometry(0.0, 0.0, 1.0)
         in_map_frame.header.frame_id = "map"
         odom.publish(in_map_frame)
