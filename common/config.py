@@ -217,6 +217,12 @@ class TrackerConfig:
     exposure_times: tuple[float, ...] = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0)
     """Times (s) at which rollout points are tested against predicted enemies; the last is the rollout
     horizon: long enough to see a cone sweep toward the agent (enemy headings drift ~26 deg in 5 s)."""
+    heading_spread: tuple[float, ...] = (-1.0, 0.0, 1.0)
+    """Enemy heading hypotheses for the exposure test, in standard deviations of the heading drift the world
+    draws (enemy_turn_std per step, so sigma(t) = enemy_turn_std sqrt(t / dt)): each value z is a track
+    turning so that its heading is off by z sigma(t) at time t, all equally weighted, and a point's cost is
+    the chance that any enemy sees it. () = enemies moved on at constant velocity alone (the tracker of
+    checkpoints recorded before this option)."""
     replan_steps: int = 2
     """Low-level steps a planned velocity target is held (the command still follows it every step)."""
     contact_horizon: float = 1.5
@@ -226,7 +232,7 @@ class TrackerConfig:
     model of the smoothed, bounded integrator the rollouts use)."""
     w_progress: float = 1.0
     """Weight of the progress term (1 = no progress toward the subgoal, 0 = full speed straight at it)."""
-    w_exposure: float = 12.0
+    w_exposure: float = 24.0
     """Weight of the time-weighted fraction of rollout points predicted seen."""
     w_obstacle: float = 2.0
     """Weight of the mean squared hinge max(0, 1 - gap / safe_gap)^2."""

@@ -157,23 +157,40 @@ def predicted_seen(
     occluders), with each time step's points tested against that step's predicted enemies; times of zero
     give the current FoV union, which the ray-cast visibility polygons approximate.
     """
+    times = np.asarray(times, dtype=float)
+    tracks = enemies.pos[None] + times[:, None, None] * enemy_velocity[None]
+    headings = np.broadcast_to(enemies.heading, (len(times), enemies.count))
+    return seen_by_tracks(points, tracks, headings, enemies.aperture, enemies, occluders).any(axis=2)
+
+
+def seen_by_tracks(
+    points: np.ndarray,
+    tracks: np.ndarray,
+    headings: np.ndarray,
+    apertures: np.ndarray,
+    enemies: EnemyState,
+    occluders: np.ndarray,
+) -> np.ndarray:
+    """(K, T, M) bool: point (k, t) would be seen by a sensor at tracks[t, m] (T, M, 2) looking along
+    headings[t, m] with full aperture apertures[m] and `enemies`' ranges: the test of `seen_by` (sector or
+    ring, then line of sight through the occluders) for any predicted motion, one track per hypothesis."""
     points = np.asarray(points, dtype=float)
     K, T = points.shape[:2]
-    seen = np.zeros((K, T), dtype=bool)
-    if enemies.count == 0 or K * T == 0:
+    M = tracks.shape[1]
+    seen = np.zeros((K, T, M), dtype=bool)
+    if M == 0 or K * T == 0:
         return seen
-    times = np.asarray(times, dtype=float)
-    # Drop the enemies that cannot reach any point within their sensing range (a cheap bound first).
+    # Drop the tracks that never come within sensing range of any point (a cheap bound first).
     flat = points.reshape(-1, 2)
     centre = flat.mean(axis=0)
     spread = np.sqrt(((flat - centre) ** 2).sum(axis=1).max())
-    travel = np.hypot(*enemy_velocity.T) * np.abs(times).max()
-    near = np.hypot(*(enemies.pos - centre).T) - spread - travel <= max(enemies.fov_range, enemies.ring_range)
-    if not near.any():
+    gap = np.hypot(*(tracks - centre).transpose(2, 0, 1)).min(axis=0) - spread
+    near = np.flatnonzero(gap <= max(enemies.fov_range, enemies.ring_range))
+    if len(near) == 0:
         return seen
-    pos, vel, heading, aperture = enemies.pos[near], enemy_velocity[near], enemies.heading[near], enemies.aperture[near]
-    epos = pos[None] + times[:, None, None] * vel[None]  # (T, M, 2)
-    rx = points[:, :, None, 0] - epos[None, :, :, 0]  # (K, T, M)
+    epos, heading = tracks[:, near], headings[:, near]
+    aperture = np.broadcast_to(apertures, (M,))[near]
+    rx = points[:, :, None, 0] - epos[None, :, :, 0]  # (K, T, M')
     ry = points[:, :, None, 1] - epos[None, :, :, 1]
     dist = np.hypot(rx, ry)
     along = rx * np.cos(heading) + ry * np.sin(heading)
@@ -182,7 +199,7 @@ def predicted_seen(
     if len(ki) == 0:
         return seen
     blocked = segments_blocked(epos[ti, mi], points[ki, ti], occluders)
-    seen[ki[~blocked], ti[~blocked]] = True
+    seen[ki[~blocked], ti[~blocked], near[mi[~blocked]]] = True
     return seen
 
 

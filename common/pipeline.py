@@ -37,6 +37,8 @@ def env_from_record(record: dict[str, Any] | None, base: EnvConfig) -> EnvConfig
     missing = sorted(set(PIPELINE_FIELDS) - set(plain))
     if missing:
         raise ConfigError(f"pipeline record lacks {', '.join(missing)}")
+    if isinstance(plain["hiding"], dict) and "heading_spread" not in plain["hiding"]:
+        plain["hiding"] = {**plain["hiding"], "heading_spread": ()}  # recorded before the option: constant velocity
     data = {**to_dict(base), **plain}
     env = _from_mapping(EnvConfig, data, "checkpoint pipeline")
     try:

@@ -177,6 +177,39 @@ def test_hiding_tracker_holds_its_plan_for_replan_steps_and_replans_for_a_new_ta
     assert tracker._held is not first and tracker._held[1:3] == (0.0, 10.0)
 
 
+def test_one_heading_hypothesis_at_zero_spread_is_the_constant_velocity_prediction():
+    world = _world()
+    rng = np.random.default_rng(3)
+    plain, zero = HidingTracker(TrackerConfig(heading_spread=())), HidingTracker(TrackerConfig(heading_spread=(0.0,)))
+    for tracker in (plain, zero):
+        tracker.bind(world.cfg, world.obstacles)
+    points = rng.uniform(0.0, 20.0, size=(40, len(plain.exposure_index), 2))
+    np.testing.assert_allclose(
+        zero.seen_chance(points, world.enemies, world.enemy_velocity),
+        plain.seen_chance(points, world.enemies, world.enemy_velocity),
+    )
+
+
+def test_heading_hypotheses_give_the_chance_that_a_drifting_cone_sees_a_point():
+    # A still enemy at the origin looking east with a 60 deg cone; a point 50 deg off its heading is outside
+    # the cone today, inside it for the hypothesis that drifts +1 sigma (0.1 sqrt(n) rad after n steps: more
+    # than the 20 deg needed at the horizon's last times), never for the others: one in three.
+    cfg = WorldConfig(n_obstacles=(0, 0), n_enemies=(0, 0))
+    tracker = HidingTracker(TrackerConfig(heading_spread=(-1.0, 0.0, 1.0)))
+    tracker.bind(cfg, Obstacles([]))
+    still, v = enemy(0.0, 0.0, 0.0)
+    T = len(tracker.exposure_index)
+    off = np.tile([[3.0 * math.cos(math.radians(50)), 3.0 * math.sin(math.radians(50))]], (T, 1))[None]
+    ahead = np.tile([[3.0, 0.0]], (T, 1))[None]
+    chance = tracker.seen_chance(np.concatenate([off, ahead]), still, v)
+    drift = np.degrees(0.1 * np.sqrt(tracker.exposure_index + 2))
+    np.testing.assert_allclose(chance[0], np.where(30 + drift >= 50, 1 / 3, 0.0))
+    assert chance[0, -1] == pytest.approx(1 / 3) and (chance[1] == 1.0).all()
+    constant = HidingTracker(TrackerConfig(heading_spread=()))
+    constant.bind(cfg, Obstacles([]))
+    assert constant.seen_chance(off, still, v).max() == 0.0, "constant velocity never sees it"
+
+
 # -- clones and the oracle ----------------------------------------------------------------------------------
 
 
@@ -270,6 +303,9 @@ def test_a_pipeline_record_round_trips_and_guards_its_feature_names():
     other_world = dataclasses.replace(env, world=dataclasses.replace(env.world, n_enemies=(7, 7)))
     back = env_from_record(record, other_world)
     assert back.world.n_enemies == (7, 7) and back.candidates == env.candidates and back.tracker == "hiding"
+    assert back.hiding == env.hiding and back.hiding.heading_spread == (-1.0, 0.0, 1.0)
+    older = {**record, "hiding": {k: v for k, v in record["hiding"].items() if k != "heading_spread"}}
+    assert env_from_record(older, env).hiding.heading_spread == (), "recorded before the option: constant velocity"
     assert env_from_record(None, env) == paper_env(env), "a checkpoint from before records is the paper's"
     with pytest.raises(ConfigError, match="features"):
         env_from_record({**record, "feature_names": record["feature_names"][::-1]}, env)
