@@ -38,19 +38,31 @@ def _reward(env: EnvConfig, **changes) -> EnvConfig:
     return dataclasses.replace(env, reward=dataclasses.replace(env.reward, **changes))
 
 
+def _hiding(env: EnvConfig, **changes) -> EnvConfig:
+    return dataclasses.replace(env, hiding=dataclasses.replace(env.hiding, **changes))
+
+
+def constant_velocity(env: EnvConfig) -> EnvConfig:
+    """The hiding tracker before its heading hypotheses: enemies moved on at constant velocity, exposure
+    weight 12 (the previous default, what checkpoints recorded before the option were trained with)."""
+    return _hiding(env, heading_spread=(), w_exposure=12.0)
+
+
 COVER = {"generator": "cover", "max_candidates": 15}
 ROWS: tuple[tuple[str, str, Callable[[EnvConfig], EnvConfig], str], ...] = (
     ("paper", "the paper's configuration (SPEC sections 2-3)", paper_env, "haven-paper"),
     ("paper+hiding", "paper, with the hiding tracker", lambda e: dataclasses.replace(paper_env(e), tracker="hiding"), ""),
     ("paper+cover", "paper, with the cover candidates", lambda e: _candidates(paper_env(e), **COVER), ""),
     ("paper+H8", "paper, with H = 8", lambda e: _candidates(paper_env(e), decision_steps=8), ""),
-    ("default", "the default (hiding tracker, H = 8, exposure features, goal shaping; the paper's candidates)", lambda e: e, "haven"),
+    ("default", "the default (hiding tracker with heading hypotheses, H = 8, exposure features, goal shaping; the paper's candidates)", lambda e: e, "haven"),
     ("default-pf", "default, with the potential field", lambda e: dataclasses.replace(e, tracker="pf"), ""),
-    ("default+cover", "default, with the cover candidates (C = 15)", lambda e: _candidates(e, **COVER), "haven"),
     ("default-H20", "default, with H = 20", lambda e: _candidates(e, decision_steps=20), ""),
-    ("default+exposed6", "default, exposure and contact penalties x3 (w_exposed 6, w_collision 15)", lambda e: _reward(e, w_exposed=6.0, w_collision=15.0), "haven"),
-    ("default+3step", "default, trained with 3-step returns (--actor.n-step 3)", lambda e: e, "haven"),
-    ("default+dqfd", "default, trained with oracle demonstrations (DQfD, --demos.path)", lambda e: e, "haven"),
+    ("default-cv", "default, the hiding tracker at constant velocity (no heading hypotheses, exposure weight 12: the previous default)", constant_velocity, "haven"),
+    ("default-cv-H20", "default-cv, with H = 20", lambda e: _candidates(constant_velocity(e), decision_steps=20), ""),
+    ("default-cv+cover", "default-cv, with the cover candidates (C = 15)", lambda e: _candidates(constant_velocity(e), **COVER), "haven"),
+    ("default-cv+exposed6", "default-cv, exposure and contact penalties x3 (w_exposed 6, w_collision 15)", lambda e: _reward(constant_velocity(e), w_exposed=6.0, w_collision=15.0), "haven"),
+    ("default-cv+3step", "default-cv, trained with 3-step returns (--actor.n-step 3)", constant_velocity, "haven"),
+    ("default-cv+dqfd", "default-cv, trained with oracle demonstrations (DQfD, --demos.path)", constant_velocity, "haven"),
 )  # fmt: skip
 """(directory, description, the row's env from the default one, the trained method of that pipeline)."""
 

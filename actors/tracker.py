@@ -136,7 +136,7 @@ class HidingTracker:
         ix = self.exposure_index
         seen = self.seen_chance(points[:, ix], enemies, enemy_velocity) @ self.time_weights
         gap = self.clearance(points[:, : self.contact_steps], position, self.reach) - self.radius
-        hinge = (np.maximum(0.0, 1.0 - gap / cfg.safe_gap) ** 2).mean(axis=1)
+        hinge = (np.maximum(0.0, 1.0 - gap / cfg.safe_gap) ** 2).sum(axis=1) / gap.shape[1]
         change = v_targets - velocity
         cost = (
             cfg.w_progress * progress
@@ -163,9 +163,9 @@ class HidingTracker:
         T = len(self.drift)
         seen = seen_by_tracks(
             points, tracks.reshape(T, M * J, 2), headings.reshape(T, M * J),
-            np.repeat(np.broadcast_to(enemies.aperture, (M,)), J), enemies, self.edges,
+            np.repeat(enemies.aperture, J if len(enemies.aperture) == M else 1), enemies, self.edges,
         ).reshape(*points.shape[:2], M, J)  # fmt: skip
-        return 1.0 - np.prod(1.0 - seen.mean(axis=3), axis=2)
+        return 1.0 - np.prod(1.0 - seen.sum(axis=3) / J, axis=2)
 
     def steer(
         self,

@@ -159,8 +159,7 @@ def predicted_seen(
     """
     times = np.asarray(times, dtype=float)
     tracks = enemies.pos[None] + times[:, None, None] * enemy_velocity[None]
-    headings = np.broadcast_to(enemies.heading, (len(times), enemies.count))
-    return seen_by_tracks(points, tracks, headings, enemies.aperture, enemies, occluders).any(axis=2)
+    return seen_by_tracks(points, tracks, enemies.heading[None], enemies.aperture, enemies, occluders).any(axis=2)
 
 
 def seen_by_tracks(
@@ -172,8 +171,9 @@ def seen_by_tracks(
     occluders: np.ndarray,
 ) -> np.ndarray:
     """(K, T, M) bool: point (k, t) would be seen by a sensor at tracks[t, m] (T, M, 2) looking along
-    headings[t, m] with full aperture apertures[m] and `enemies`' ranges: the test of `seen_by` (sector or
-    ring, then line of sight through the occluders) for any predicted motion, one track per hypothesis."""
+    headings[t, m] ((T, M) or (1, M) for all times) with full aperture apertures[m] ((M,), or (1,) for all)
+    and `enemies`' ranges: the test of `seen_by` (sector or ring, then line of sight through the occluders)
+    for any predicted motion, one track per hypothesis. Called every planning step: plain numpy, few calls."""
     points = np.asarray(points, dtype=float)
     K, T = points.shape[:2]
     M = tracks.shape[1]
@@ -182,14 +182,15 @@ def seen_by_tracks(
         return seen
     # Drop the tracks that never come within sensing range of any point (a cheap bound first).
     flat = points.reshape(-1, 2)
-    centre = flat.mean(axis=0)
-    spread = np.sqrt(((flat - centre) ** 2).sum(axis=1).max())
-    gap = np.hypot(*(tracks - centre).transpose(2, 0, 1)).min(axis=0) - spread
+    centre = flat.sum(axis=0) / len(flat)
+    spread = math.sqrt(((flat - centre) ** 2).sum(axis=1).max())
+    offset = tracks - centre
+    gap = np.sqrt((offset * offset).sum(axis=2)).min(axis=0) - spread
     near = np.flatnonzero(gap <= max(enemies.fov_range, enemies.ring_range))
     if len(near) == 0:
         return seen
     epos, heading = tracks[:, near], headings[:, near]
-    aperture = np.broadcast_to(apertures, (M,))[near]
+    aperture = apertures[near] if len(apertures) == M else apertures
     rx = points[:, :, None, 0] - epos[None, :, :, 0]  # (K, T, M')
     ry = points[:, :, None, 1] - epos[None, :, :, 1]
     dist = np.hypot(rx, ry)

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
-from actors.ablation import ROWS, AblationConfig, run, summary
+from actors.ablation import ROWS, AblationConfig, _check_pipeline, constant_velocity, run, summary
 from common.checkpoint import save_checkpoint
 from common.config import ConfigError, EnvConfig, ModelConfig, paper_env
 from common.features import feature_names
@@ -21,10 +23,24 @@ def test_rows_change_one_thing_each_against_their_anchor():
     assert envs["paper+cover"].candidates.generator == "cover" and envs["paper+cover"].tracker == "pf"
     assert envs["paper+H8"].candidates.decision_steps == 8 and envs["paper+H8"].tracker == "pf"
     assert envs["default-pf"].tracker == "pf" and envs["default-pf"].candidates == default.candidates
-    assert envs["default+cover"].candidates.generator == "cover" and envs["default+cover"].tracker == "hiding"
-    assert envs["default+exposed6"].reward.w_exposed == 6.0 and envs["default+exposed6"].candidates == default.candidates
-    assert envs["default+3step"] == default  # a training option: same pipeline, another network
     assert envs["default-H20"].candidates.decision_steps == 20
+    cv = envs["default-cv"]
+    assert (cv.hiding.heading_spread, cv.hiding.w_exposure) == ((), 12.0) and default.hiding.heading_spread
+    assert dataclasses.replace(cv, hiding=default.hiding) == default, "only the tracker's prediction differs"
+    assert envs["default-cv-H20"] == dataclasses.replace(cv, candidates=envs["default-H20"].candidates)
+    assert envs["default-cv+cover"].candidates.generator == "cover" and envs["default-cv+cover"].hiding == cv.hiding
+    assert envs["default-cv+exposed6"].reward.w_exposed == 6.0 and envs["default-cv+exposed6"].hiding == cv.hiding
+    assert envs["default-cv+3step"] == envs["default-cv+dqfd"] == cv  # training options: same pipeline, other networks
+
+
+def test_a_checkpoint_recorded_before_heading_hypotheses_belongs_to_the_constant_velocity_rows(tmp_path):
+    record = pipeline_record(EnvConfig())
+    record["hiding"] = {k: v for k, v in record["hiding"].items() if k != "heading_spread"} | {"w_exposure": 12.0}
+    old = tmp_path / "old.pt"
+    save_checkpoint(old, {"dqn": {}, "pipeline": record})
+    _check_pipeline("default-cv", str(old), constant_velocity(EnvConfig()))
+    with pytest.raises(ConfigError, match="another pipeline"):
+        _check_pipeline("default", str(old), EnvConfig())
 
 
 def test_a_tiny_ablation_runs_real_evaluations_and_tabulates_them(tmp_path):
