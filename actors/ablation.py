@@ -26,7 +26,7 @@ from pathlib import Path
 from actors.evaluate import EvalConfig, MethodSummary, evaluate, summary_command
 from common.checkpoint import CheckpointError, load_checkpoint
 from common.config import ConfigError, EnvConfig, method_env, paper_env
-from common.pipeline import env_from_record
+from common.pipeline import drives_hiding_tracker, env_from_record
 from common.runinfo import git_revision
 
 
@@ -94,7 +94,10 @@ def _check_pipeline(row: str, path: str, env: EnvConfig) -> None:
         record = load_checkpoint(path).get("pipeline")
     except CheckpointError as exc:
         raise ConfigError(f"--checkpoint {row}: {exc}") from None
-    if env_from_record(record, EnvConfig()) != env:
+    trained = env_from_record(record, EnvConfig())
+    if not drives_hiding_tracker(env):  # the hiding tracker's settings do not matter under the potential field
+        trained = dataclasses.replace(trained, hiding=env.hiding)
+    if trained != env:
         raise ConfigError(f"--checkpoint {row}={path} was trained in another pipeline than the row {row!r}")
 
 

@@ -33,8 +33,8 @@ VARIANTS: dict[str, dict] = {
     "hypotheses": {"w_exposure": 12.0},
     "shipped": {},
     "hypotheses-x3": {"w_exposure": 36.0},
-    "hypotheses-5": {"heading_spread": (-1.5, -0.75, 0.0, 0.75, 1.5)},
-    "horizon-6s": {"exposure_times": (0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0)},
+    "hypotheses-5": {"heading_spread": (-1.5, -0.75, 0.0, 0.75, 1.5), "w_exposure": 12.0},
+    "horizon-6s": {"exposure_times": (0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0), "w_exposure": 12.0},
 }
 """Name -> the TrackerConfig fields it changes from today's default ('shipped')."""
 

@@ -16,6 +16,13 @@ PIPELINE_FIELDS = ("candidates", "reward", "controller", "tracker", "hiding")
 """The EnvConfig fields a checkpoint records; the world is the evaluator's."""
 
 
+def drives_hiding_tracker(env: EnvConfig, own_tracker: bool = False) -> bool:
+    """Whether a subgoal method in `env` is driven by the hiding tracker, so that its settings (`env.hiding`)
+    bear on the results: not under the potential field, nor for a method with a tracker of its own
+    (lstm-mpc's MPPI)."""
+    return env.tracker == "hiding" and not own_tracker
+
+
 def pipeline_record(env: EnvConfig) -> dict[str, Any]:
     """The pipeline part of `env`, plus the feature schema's names and normalization (what a reader checks)."""
     record = {name: to_dict(env)[name] for name in PIPELINE_FIELDS}

@@ -76,6 +76,14 @@ def test_a_checkpoint_of_another_pipeline_is_refused_before_anything_runs(tmp_pa
         run(AblationConfig(out=str(tmp_path / "out"), checkpoint=(f"default={tmp_path / 'missing.pt'}",)))
 
 
+def test_a_paper_checkpoint_is_its_rows_whatever_hiding_tracker_settings_it_recorded(tmp_path):
+    record = pipeline_record(paper_env(EnvConfig()))
+    record["hiding"] = {**record["hiding"], "w_exposure": 12.0, "heading_spread": []}  # unused under the field
+    paper = tmp_path / "paper.pt"
+    save_checkpoint(paper, {"dqn": {}, "pipeline": record})
+    _check_pipeline("paper", str(paper), paper_env(EnvConfig()))
+
+
 def test_rows_of_one_pipeline_share_goal_and_oracle(tmp_path, monkeypatch):
     ckpt = untrained_checkpoint(tmp_path / "default.pt", EnvConfig())
     twin = ("twin", "the default again, another network", lambda e: e, "haven")

@@ -241,6 +241,19 @@ def test_a_changed_configuration_is_not_mixed_into_old_results(tmp_path: Path) -
         evaluate(cfg)
 
 
+def test_the_hiding_trackers_settings_count_only_where_it_drives(tmp_path: Path) -> None:
+    def run(tracker: str, w_exposure: float):
+        env = EnvConfig(tracker=tracker)
+        env.hiding = dataclasses.replace(env.hiding, w_exposure=w_exposure)
+        return evaluate(tiny(tmp_path / tracker, methods=("goal",), maps=(0, 1), episodes=1, gallery_maps=(), env=env))
+
+    assert run("pf", 24.0).ran == {"goal": 1}
+    assert run("pf", 12.0).skipped == {"goal": 1}, "the potential field does not read env.hiding"
+    assert run("hiding", 24.0).ran == {"goal": 1}
+    with pytest.raises(ConfigError, match="another configuration of goal .*w_exposure"):
+        run("hiding", 12.0)
+
+
 def test_failing_episodes_are_logged_counted_and_not_written(tmp_path: Path) -> None:
     # A constructor option the policy accepts but cannot use: every episode raises inside the policy.
     report = evaluate(tiny(tmp_path, maps=(0, 1), episodes=2, gallery_maps=(), option=("pf-fov.cfg=3",)))
