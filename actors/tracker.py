@@ -150,8 +150,8 @@ class HidingTracker:
     def seen_chance(self, points: np.ndarray, enemies: EnemyState, enemy_velocity: np.ndarray) -> np.ndarray:
         """(S, len(exposure_index)): whether each rollout point is predicted seen at its time, or with
         `heading_spread` the chance over the heading hypotheses that any enemy sees it."""
-        times = self.times[self.exposure_index]
         if not len(self.cfg.heading_spread):
+            times = self.times[self.exposure_index]
             return predicted_seen(points, times, enemies, enemy_velocity, self.edges).astype(float)
         M, J = enemies.count, self.drift.shape[1]
         # Both the cone and the motion turn by the drift (in the world an enemy walks where it looks; a

@@ -22,7 +22,7 @@ import numpy as np
 
 from actors.evaluate import EvalConfig, evaluate
 from actors.evaluate.results import load_rows
-from actors.evaluate.stats import cluster_bootstrap_interval
+from actors.evaluate.stats import cluster_bootstrap_interval, paired_difference
 from common.config import EnvConfig, TrackerConfig
 
 CONSTANT_VELOCITY = {"heading_spread": (), "w_exposure": 12.0}
@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     units = (args.maps[1] - args.maps[0]) * args.episodes
     print(f"goal selector, maps {args.maps[0]}..{args.maps[1] - 1} x {args.episodes} episodes ({units} units)")
     print(f"{'variant':<18} {'success':>7} {'coll':>6} {'exposure (s)':>21} {'ms/step':>8} {'paired diff to the first':>30}")
-    base: dict | None = None
+    base: list[dict] | None = None
     with tempfile.TemporaryDirectory(prefix="bench-tracker-") as tmp:
         for name in args.variants:
             rows = {(r["map_seed"], r["episode_seed"]): r for r in run(name, VARIANTS[name], args, Path(tmp))}
@@ -75,11 +75,10 @@ def main(argv: list[str] | None = None) -> int:
             ms = 1000 * sum(float(rows[k]["cpu_s"]) for k in keys) / sum(float(rows[k]["steps"]) for k in keys)
             paired = ""
             if base is None:
-                base = {k: float(rows[k]["exposure"]) for k in keys}
+                base = list(rows.values())
             else:
-                diff = exposure - np.array([base[k] for k in keys])
-                d_lo, d_hi = cluster_bootstrap_interval(diff, maps, 2000, 0)
-                paired = f"{diff.mean():+.2f} [{d_lo:+.2f}, {d_hi:+.2f}]"
+                d = paired_difference(list(rows.values()), base, 2000, 0)
+                paired = f"{d.mean:+.2f} [{d.lo:+.2f}, {d.hi:+.2f}]"
             print(f"{name:<18} {success:7.3f} {collision:6.3f} {exposure.mean():7.2f} [{lo:5.2f}, {hi:5.2f}] {ms:8.3f} {paired:>30}")
             sys.stdout.flush()
     return 0

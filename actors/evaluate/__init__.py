@@ -21,8 +21,8 @@ from actors.evaluate.results import (
     ID_COLUMNS, METRIC_COLUMNS, TIMING_COLUMNS, LoadedRows, ResultsFileError, ResultsWriter, load_rows,
 )
 from actors.evaluate.stats import (
-    METRICS, MethodSummary, Metric, MetricSummary, cluster_bootstrap_interval, regret_to_oracle, summarize, wilson_interval,
-    z_value,
+    METRICS, MethodSummary, Metric, MetricSummary, cluster_bootstrap_interval, paired_difference, regret_to_oracle,
+    summarize, wilson_interval, z_value,
 )
 from actors.evaluate.tables import (
     AUTHORS_SOURCE, PAPER_NAMES, PAPER_SOURCE, Reference, load_reference, method_label, summary_csv, summary_latex,
@@ -35,6 +35,6 @@ __all__ = [
     "PAPER_SOURCE", "REDUCED_EPISODES", "REDUCED_MAPS", "TIMING_COLUMNS", "EvalConfig", "EvalReport", "LoadedRows",
     "MethodSpec", "MethodSummary", "Metric", "MetricSummary", "Reference", "ResultsFileError", "ResultsWriter", "Runner",
     "Task", "build_methods", "cluster_bootstrap_interval", "evaluate", "load_reference", "load_rows", "main", "summary_command",
-    "method_label", "parse_method_options", "regret_to_oracle", "summarize", "summary_csv", "summary_latex",
+    "method_label", "paired_difference", "parse_method_options", "regret_to_oracle", "summarize", "summary_csv", "summary_latex",
     "summary_markdown", "validate", "wilson_interval", "write_outputs", "z_value",
 ]

@@ -149,6 +149,22 @@ def summarize(
     return MethodSummary(method, len(rows), len(set(maps.tolist())), metrics, wall, cpu, steps, load1)
 
 
+def paired_difference(
+    rows: list[dict[str, Any]], reference: list[dict[str, Any]], resamples: int, seed: int, confidence: float = 0.95,
+    metric: str = "exposure",
+) -> MetricSummary | None:
+    """`metric` of `rows` minus that of `reference` on the (map, episode) units both ran: the mean paired
+    difference with a map-resampling bootstrap interval. None when they share no unit."""
+    bound = {(r["map_seed"], r["episode_seed"]): float(r[metric]) for r in reference}
+    paired = [(r["map_seed"], float(r[metric]) - bound[(r["map_seed"], r["episode_seed"])])
+              for r in rows if (r["map_seed"], r["episode_seed"]) in bound]  # fmt: skip
+    if not paired:
+        return None
+    maps, diff = np.array([m for m, _ in paired]), np.array([d for _, d in paired])
+    lo, hi = cluster_bootstrap_interval(diff, maps, resamples, seed, confidence)
+    return MetricSummary(float(diff.mean()), lo, hi, len(diff))
+
+
 def regret_to_oracle(
     rows: dict[str, list[dict[str, Any]]], resamples: int, seed: int, confidence: float
 ) -> dict[str, MetricSummary]:
@@ -156,13 +172,9 @@ def regret_to_oracle(
     mean paired difference with a map-resampling bootstrap interval. Empty without an oracle."""
     if ORACLE not in rows:
         return {}
-    bound = {(r["map_seed"], r["episode_seed"]): float(r["exposure"]) for r in rows[ORACLE]}
     out = {}
     for method, method_rows in rows.items():
-        paired = [(r["map_seed"], float(r["exposure"]) - bound[(r["map_seed"], r["episode_seed"])])
-                  for r in method_rows if method != ORACLE and (r["map_seed"], r["episode_seed"]) in bound]  # fmt: skip
-        if paired:
-            maps, diff = np.array([m for m, _ in paired]), np.array([d for _, d in paired])
-            lo, hi = cluster_bootstrap_interval(diff, maps, resamples, seed, confidence)
-            out[method] = MetricSummary(float(diff.mean()), lo, hi, len(diff))
+        regret = None if method == ORACLE else paired_difference(method_rows, rows[ORACLE], resamples, seed, confidence)
+        if regret is not None:
+            out[method] = regret
     return out

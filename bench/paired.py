@@ -1,0 +1,40 @@
+"""Paired differences between methods of one evaluation directory, on the units both ran.
+
+    python bench/paired.py DIR BASE METHOD [METHOD ...] [--metric exposure]
+
+Reads DIR/episodes-<method>.csv (written by `python -m actors eval --out DIR ...`) and prints, for each
+METHOD, its mean `metric` minus BASE's on the same (map, episode) units, with a 95 % map-bootstrap
+interval (2,000 resamples, seed 0; the statistics of the evaluation's "Regret to the oracle"). Methods that
+share episodes differ far less than their own intervals suggest: this is what tells two close rows apart.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from actors.evaluate import load_rows, paired_difference
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("dir", type=Path)
+    parser.add_argument("base")
+    parser.add_argument("methods", nargs="+")
+    parser.add_argument("--metric", default="exposure")
+    args = parser.parse_args(argv)
+    rows = {}
+    for method in [args.base, *args.methods]:
+        path = args.dir / f"episodes-{method}.csv"
+        if not path.exists():
+            parser.error(f"{path} does not exist")
+        rows[method] = load_rows(path, method).rows
+    print(f"{args.metric}: METHOD minus {args.base} on the units both ran, 95 % map-bootstrap interval")
+    for method in args.methods:
+        d = paired_difference(rows[method], rows[args.base], 2000, 0, metric=args.metric)
+        print(f"  {method:<16} " + ("no shared unit" if d is None else f"{d.mean:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}] over {d.n} units"))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
