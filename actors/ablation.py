@@ -26,7 +26,7 @@ from pathlib import Path
 from actors.evaluate import EvalConfig, MethodSummary, evaluate, summary_command
 from common.checkpoint import CheckpointError, load_checkpoint
 from common.config import ConfigError, EnvConfig, method_env, paper_env
-from common.pipeline import drives_hiding_tracker, env_from_record
+from common.pipeline import drives_hiding_tracker, env_from_record, reads_predicted_exposure
 from common.runinfo import git_revision
 
 
@@ -42,10 +42,16 @@ def _hiding(env: EnvConfig, **changes) -> EnvConfig:
     return dataclasses.replace(env, hiding=dataclasses.replace(env.hiding, **changes))
 
 
+def constant_velocity_features(env: EnvConfig) -> EnvConfig:
+    """The exposure features before their heading hypotheses: path_seen and stay_seen predicted with enemies
+    moved on at constant velocity (what checkpoints recorded before the option were trained with)."""
+    return _candidates(env, feature_heading_spread=())
+
+
 def constant_velocity(env: EnvConfig) -> EnvConfig:
-    """The hiding tracker before its heading hypotheses: enemies moved on at constant velocity, exposure
-    weight 12 (the previous default, what checkpoints recorded before the option were trained with)."""
-    return _hiding(env, heading_spread=(), w_exposure=12.0)
+    """The hiding tracker and the features before heading hypotheses: enemies moved on at constant velocity,
+    exposure weight 12 (what checkpoints recorded before either option were trained with)."""
+    return _hiding(constant_velocity_features(env), heading_spread=(), w_exposure=12.0)
 
 
 COVER = {"generator": "cover", "max_candidates": 15}
@@ -57,6 +63,7 @@ ROWS: tuple[tuple[str, str, Callable[[EnvConfig], EnvConfig], str], ...] = (
     ("default", "the default (hiding tracker with heading hypotheses, H = 8, exposure features, goal shaping; the paper's candidates)", lambda e: e, "haven"),
     ("default-pf", "default, with the potential field", lambda e: dataclasses.replace(e, tracker="pf"), ""),
     ("default-H20", "default, with H = 20", lambda e: _candidates(e, decision_steps=20), ""),
+    ("default+drift-features", "default, with path_seen and stay_seen predicted along the tracker's heading hypotheses (feature_heading_spread -1 0 1)", lambda e: _candidates(e, feature_heading_spread=(-1.0, 0.0, 1.0)), "haven"),
     ("default-cv", "default, the hiding tracker at constant velocity (no heading hypotheses, exposure weight 12: the previous default)", constant_velocity, "haven"),
     ("default-cv-H20", "default-cv, with H = 20", lambda e: _candidates(constant_velocity(e), decision_steps=20), ""),
     ("default-cv+cover", "default-cv, with the cover candidates (C = 15)", lambda e: _candidates(constant_velocity(e), **COVER), "haven"),
@@ -97,6 +104,10 @@ def _check_pipeline(row: str, path: str, env: EnvConfig) -> None:
     trained = env_from_record(record, EnvConfig())
     if not drives_hiding_tracker(env):  # the hiding tracker's settings do not matter under the potential field
         trained = dataclasses.replace(trained, hiding=env.hiding)
+    if not reads_predicted_exposure(env):  # nor the features' heading hypotheses under the paper's schema
+        trained = dataclasses.replace(
+            trained, candidates=dataclasses.replace(trained.candidates, feature_heading_spread=env.candidates.feature_heading_spread)
+        )
     if trained != env:
         raise ConfigError(f"--checkpoint {row}={path} was trained in another pipeline than the row {row!r}")
 
@@ -117,9 +128,11 @@ def run(cfg: AblationConfig) -> list[tuple[str, str, dict[str, MethodSummary]]]:
     results = []
     for name, description, make_env, method in rows:
         env = make_env(EnvConfig())
-        # Neither goal nor the oracle reads the reward, so rows that differ only in it or in training options
-        # share one measurement of the two.
-        acting = dataclasses.replace(env, reward=EnvConfig().reward)
+        # Neither goal nor the oracle reads the reward or the features' predictions, so rows that differ only
+        # in those or in training options share one measurement of the two.
+        acting = dataclasses.replace(
+            env, reward=EnvConfig().reward, candidates=dataclasses.replace(env.candidates, feature_heading_spread=())
+        )
         same = next((found for pipeline, found in measured if pipeline == acting), None)
         methods = ([] if same else ["goal", "oracle"]) + ([method] if name in trained else [])
         by_method = dict(same or {})

@@ -27,7 +27,7 @@ import numpy as np
 from actors.policies._planning import Clearance, Dynamics
 from actors.world import World
 from common.config import TrackerConfig, WorldConfig
-from common.geometry import EnemyState, Obstacles, predicted_seen, seen_by_tracks
+from common.geometry import EnemyState, HeadingHypotheses, Obstacles, predicted_seen
 
 
 class HidingTracker:
@@ -69,14 +69,10 @@ class HidingTracker:
         self.reach = v_max * dt * (self.contact_steps + 1) + self.radius + cfg.safe_gap
         self.v_max = v_max
         self.dt = dt
-        # Heading hypotheses: offset z sigma(n) after n enemy steps (the world turns, then moves). Rollout time
-        # (index + 2) dt is after index + 2 steps; `walk` is the path so far in the frame of the enemy's
-        # present motion, per unit step length: (exposure times, J, 2).
-        n = np.arange(1, steps + 2)
-        drift = np.asarray(cfg.heading_spread, dtype=float)[None, :] * (world_cfg.enemy_turn_std * np.sqrt(n))[:, None]
-        at = self.exposure_index + 1
-        self.drift = drift[at]
-        self.walk = np.cumsum(np.stack([np.cos(drift), np.sin(drift)], axis=-1), axis=0)[at]
+        # Rollout time (index + 2) dt is after index + 2 enemy steps (the world turns, then moves).
+        self.hypotheses = HeadingHypotheses.after(
+            self.exposure_index + 2, cfg.heading_spread, world_cfg.enemy_turn_std, dt
+        ) if len(cfg.heading_spread) else None  # fmt: skip
         self._map = obstacles
         # Corners to route around an obstacle in the way: each vertex pushed out from the centroid by the
         # disc and a margin, kept only where the disc fits (inside the walls, outside every obstacle).
@@ -150,22 +146,10 @@ class HidingTracker:
     def seen_chance(self, points: np.ndarray, enemies: EnemyState, enemy_velocity: np.ndarray) -> np.ndarray:
         """(S, len(exposure_index)): whether each rollout point is predicted seen at its time, or with
         `heading_spread` the chance over the heading hypotheses that any enemy sees it."""
-        if not len(self.cfg.heading_spread):
+        if self.hypotheses is None:
             times = self.times[self.exposure_index]
             return predicted_seen(points, times, enemies, enemy_velocity, self.edges).astype(float)
-        M, J = enemies.count, self.drift.shape[1]
-        # Both the cone and the motion turn by the drift (in the world an enemy walks where it looks; a
-        # perceived one may not, so each keeps its own direction).
-        headings = enemies.heading[None, :, None] + self.drift[:, None, :]  # (T, M, J)
-        ux, uy = (enemy_velocity * self.dt).T[:, None, :, None]  # one step of each enemy, (1, M, 1)
-        wx, wy = self.walk[:, None, :, 0], self.walk[:, None, :, 1]  # (T, 1, J)
-        tracks = enemies.pos[None, :, None] + np.stack([ux * wx - uy * wy, uy * wx + ux * wy], axis=-1)
-        T = len(self.drift)
-        seen = seen_by_tracks(
-            points, tracks.reshape(T, M * J, 2), headings.reshape(T, M * J),
-            np.repeat(enemies.aperture, J if len(enemies.aperture) == M else 1), enemies, self.edges,
-        ).reshape(*points.shape[:2], M, J)  # fmt: skip
-        return 1.0 - np.prod(1.0 - seen.sum(axis=3) / J, axis=2)
+        return self.hypotheses.seen_chance(points, enemies, enemy_velocity, self.edges)
 
     def steer(
         self,

@@ -92,6 +92,12 @@ class CandidateConfig:
     features: str = "exposure"
     """Feature schema: 'exposure' (the default: the SPEC's 16 plus predicted path and cover exposure, cone
     margin, enemy facing, distance to goal) or 'paper' (the SPEC's 16); see common/features.py."""
+    feature_heading_spread: tuple[float, ...] = ()
+    """exposure features: the enemy heading hypotheses path_seen and stay_seen predict with, in standard
+    deviations of the world's heading drift, as the hiding tracker's `heading_spread` (then each is a mean
+    chance of being seen). () = enemies moved on at constant velocity (each the share of times seen): the
+    default, and what checkpoints recorded before this option were trained with; -1 0 1 is measured in
+    docs/method.md."""
     max_candidates: int = 9
     """C: candidates per decision, padded with a validity mask (the paper's 9; 15 suits 'cover')."""
     history: int = 3

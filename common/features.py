@@ -3,10 +3,11 @@
 - `paper`: the SPEC's 16-D schema, exactly as section 2 writes it.
 - `exposure` (the default): those 16, then five that see what decides exposure (the paper's are blind to
   it: n_vis is 0 for every candidate the FoV mask lets through, and no enemy heading or velocity enters):
-  `path_seen`, the share of the next `FEATURE_TIMES` at which the agent, going straight to the candidate at
-  the speed cap, would be seen by enemies moved on at constant velocity (only the times still under way);
-  `stay_seen`, the same for the candidate's own point at every one of those times (how good a cover it
-  is); `cone_margin`, the distance from the candidate to the nearest enemy sector (negative inside one);
+  `path_seen`, the mean chance over the next `FEATURE_TIMES` that the agent, going straight to the candidate
+  at the speed cap, is seen (only the times still under way), with the enemies moved along the hiding
+  tracker's heading hypotheses (`CandidateConfig.feature_heading_spread`; without them, at constant
+  velocity, the share of those times seen); `stay_seen`, the same for the candidate's own point at every
+  one of those times (how good a cover it is); `cone_margin`, the distance from the candidate to the nearest enemy sector (negative inside one);
   `enemy_facing`, the cosine between the nearest enemy's heading and its direction to the candidate;
   `d_cand_goal`, the candidate's distance to the goal.
 
@@ -16,12 +17,13 @@ Pure functions of what the robot knows (its pose, the goal, obstacle polygons, e
 
 from __future__ import annotations
 
+import functools
 from collections import deque
 
 import numpy as np
 
 from common.candidates import Candidates
-from common.geometry import EnemyState, Obstacles, predicted_seen, seen_by
+from common.geometry import EnemyState, HeadingHypotheses, Obstacles, predicted_seen, seen_by
 
 FEATURE_NAMES = (
     "x", "y", "vx", "vy", "gx-x", "gy-y", "d_goal", "cx", "cy", "cx-x", "cy-y", "d_cand",
@@ -35,6 +37,16 @@ FEATURE_TIMES = tuple(0.5 * j for j in range(1, 11))
 """Prediction times (s) of path_seen and stay_seen."""
 #: cone_margin is clipped to +-this (m): farther from every sector than this is as safe as it gets.
 MARGIN_CLIP = 5.0
+
+
+@functools.lru_cache(maxsize=8)
+def feature_hypotheses(spread: tuple[float, ...], turn_std: float, dt: float) -> HeadingHypotheses | None:
+    """The heading hypotheses the exposure features predict with at `FEATURE_TIMES`, for enemies turned by
+    N(0, turn_std) every dt seconds; None (constant velocity) for an empty `spread`."""
+    if not len(spread):
+        return None
+    steps = np.maximum(1, np.round(np.asarray(FEATURE_TIMES) / dt).astype(int))
+    return HeadingHypotheses.after(steps, spread, turn_std, dt)
 
 
 def feature_names(schema: str) -> tuple[str, ...]:
@@ -58,9 +70,11 @@ def candidate_features(
     schema: str = "paper",
     enemy_velocity: np.ndarray | None = None,
     v_max: float = 1.0,
+    hypotheses: HeadingHypotheses | None = None,
 ) -> np.ndarray:
     """(C, F) float32 features of `schema` in its order; padded slots are zeros. The exposure schema also
-    needs the enemies' velocities and the speed cap.
+    needs the enemies' velocities and the speed cap, and predicts with `hypotheses` (`feature_hypotheses`;
+    None = constant velocity).
 
     n_vis and d_min_enemy are measured at each candidate's approach point (SPEC section 2): a centroid lies
     inside its own obstacle, so nothing ever sees it. `occluders` are the obstacles (an `Obstacles`, or their
@@ -90,7 +104,7 @@ def candidate_features(
         feature_names(schema)  # an unknown schema is an error, not the paper's
         if enemy_velocity is None:
             raise ValueError(f"the {schema!r} feature schema needs enemy_velocity")
-        f = np.concatenate([f, exposure_features(agent_pos, goal, cands, enemies, enemy_velocity, occluders, v_max)], axis=1)
+        f = np.concatenate([f, exposure_features(agent_pos, goal, cands, enemies, enemy_velocity, occluders, v_max, hypotheses)], axis=1)
     f[~present] = 0.0
     return f.astype(np.float32)
 
@@ -103,6 +117,7 @@ def exposure_features(
     enemy_velocity: np.ndarray,
     occluders: Obstacles | np.ndarray,
     v_max: float,
+    hypotheses: HeadingHypotheses | None = None,
 ) -> np.ndarray:
     """(C, 5) path_seen, stay_seen, cone_margin, enemy_facing, d_cand_goal (see the module docstring),
     measured at each candidate's approach point."""
@@ -122,8 +137,12 @@ def exposure_features(
     moving = v_max * times[None] < dist[:, None]
     path = agent_pos + travelled[..., None] * unit[:, None]
     stay = np.repeat(target[:, None], len(times), axis=1)
-    seen = predicted_seen(np.concatenate([path, stay]), times, enemies, enemy_velocity, edges)
-    on_way = (seen[:C] & moving).sum(axis=1)
+    points = np.concatenate([path, stay])
+    if hypotheses is None:
+        seen = predicted_seen(points, times, enemies, enemy_velocity, edges).astype(float)
+    else:
+        seen = hypotheses.seen_chance(points, enemies, enemy_velocity, edges)
+    on_way = (seen[:C] * moving).sum(axis=1)
     out[:, 0] = np.where(moving.any(axis=1), on_way / np.maximum(moving.sum(axis=1), 1), 0.0)
     out[:, 1] = seen[C:].mean(axis=1)
     # Nearest sector, ignoring occlusion: inside, the way out (radially or across the nearer edge); outside,

@@ -162,6 +162,49 @@ def predicted_seen(
     return seen_by_tracks(points, tracks, enemies.heading[None], enemies.aperture, enemies, occluders).any(axis=2)
 
 
+@dataclass(frozen=True)
+class HeadingHypotheses:
+    """Enemy tracks whose heading drifts as the world turns it: by N(0, turn_std) every step, then a step
+    along the new heading. Track j is off by spread[j] turn_std sqrt(n) after n steps, and its motion turns
+    with it; `seen_chance` tests points at the step counts the tracks were laid out for. The hiding tracker
+    plans with these, and the exposure features predict with them (docs/method.md)."""
+
+    dt: float
+    """Seconds per enemy step."""
+    drift: np.ndarray
+    """(T, J) heading offset of each track at each tested time (rad)."""
+    walk: np.ndarray
+    """(T, J, 2) path so far in the frame of the enemy's present motion, in units of one step's length."""
+
+    @classmethod
+    def after(cls, steps: np.ndarray, spread: Sequence[float], turn_std: float, dt: float) -> "HeadingHypotheses":
+        """Tracks tested after `steps` (T,) enemy steps (each >= 1), one per value of `spread` (in standard
+        deviations of the drift)."""
+        steps = np.asarray(steps, dtype=int)
+        n = np.arange(1, int(steps.max()) + 1)
+        drift = np.asarray(spread, dtype=float)[None, :] * (turn_std * np.sqrt(n))[:, None]
+        walk = np.cumsum(np.stack([np.cos(drift), np.sin(drift)], axis=-1), axis=0)
+        return cls(float(dt), drift[steps - 1], walk[steps - 1])
+
+    def seen_chance(
+        self, points: np.ndarray, enemies: EnemyState, enemy_velocity: np.ndarray, occluders: np.ndarray
+    ) -> np.ndarray:
+        """(K, T): the chance over the tracks (equally likely) that any enemy sees point (k, t) at time t."""
+        M, J = enemies.count, self.drift.shape[1]
+        # Both the cone and the motion turn by the drift (in the world an enemy walks where it looks; a
+        # perceived one may not, so each keeps its own direction).
+        headings = enemies.heading[None, :, None] + self.drift[:, None, :]  # (T, M, J)
+        ux, uy = (enemy_velocity * self.dt).T[:, None, :, None]  # one step of each enemy, (1, M, 1)
+        wx, wy = self.walk[:, None, :, 0], self.walk[:, None, :, 1]  # (T, 1, J)
+        tracks = enemies.pos[None, :, None] + np.stack([ux * wx - uy * wy, uy * wx + ux * wy], axis=-1)
+        T = len(self.drift)
+        seen = seen_by_tracks(
+            points, tracks.reshape(T, M * J, 2), headings.reshape(T, M * J),
+            np.repeat(enemies.aperture, J if len(enemies.aperture) == M else 1), enemies, occluders,
+        ).reshape(*points.shape[:2], M, J)  # fmt: skip
+        return 1.0 - np.prod(1.0 - seen.sum(axis=3) / J, axis=2)
+
+
 def seen_by_tracks(
     points: np.ndarray,
     tracks: np.ndarray,

@@ -23,6 +23,12 @@ def drives_hiding_tracker(env: EnvConfig, own_tracker: bool = False) -> bool:
     return env.tracker == "hiding" and not own_tracker
 
 
+def reads_predicted_exposure(env: EnvConfig) -> bool:
+    """Whether `env`'s features predict exposure, so that their heading hypotheses
+    (`candidates.feature_heading_spread`) bear on the results: not with the paper's schema."""
+    return env.candidates.features != "paper"
+
+
 def pipeline_record(env: EnvConfig) -> dict[str, Any]:
     """The pipeline part of `env`, plus the feature schema's names and normalization (what a reader checks)."""
     record = {name: to_dict(env)[name] for name in PIPELINE_FIELDS}
@@ -46,6 +52,8 @@ def env_from_record(record: dict[str, Any] | None, base: EnvConfig) -> EnvConfig
         raise ConfigError(f"pipeline record lacks {', '.join(missing)}")
     if isinstance(plain["hiding"], dict) and "heading_spread" not in plain["hiding"]:
         plain["hiding"] = {**plain["hiding"], "heading_spread": ()}  # recorded before the option: constant velocity
+    if isinstance(plain["candidates"], dict) and "feature_heading_spread" not in plain["candidates"]:
+        plain["candidates"] = {**plain["candidates"], "feature_heading_spread": ()}  # the same, for the features
     data = {**to_dict(base), **plain}
     env = _from_mapping(EnvConfig, data, "checkpoint pipeline")
     try:

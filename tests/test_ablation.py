@@ -6,7 +6,7 @@ import dataclasses
 
 import pytest
 
-from actors.ablation import ROWS, AblationConfig, _check_pipeline, constant_velocity, run, summary
+from actors.ablation import ROWS, AblationConfig, _candidates, _check_pipeline, constant_velocity, run, summary
 from common.checkpoint import save_checkpoint
 from common.config import ConfigError, EnvConfig, ModelConfig, paper_env
 from common.features import feature_names
@@ -24,6 +24,9 @@ def test_rows_change_one_thing_each_against_their_anchor():
     assert envs["paper+H8"].candidates.decision_steps == 8 and envs["paper+H8"].tracker == "pf"
     assert envs["default-pf"].tracker == "pf" and envs["default-pf"].candidates == default.candidates
     assert envs["default-H20"].candidates.decision_steps == 20
+    drift = envs["default+drift-features"]
+    assert drift.candidates.feature_heading_spread == drift.hiding.heading_spread == (-1.0, 0.0, 1.0)
+    assert _candidates(drift, feature_heading_spread=()) == default, "only the features' prediction differs"
     cv = envs["default-cv"]
     assert (cv.hiding.heading_spread, cv.hiding.w_exposure) == ((), 12.0) and default.hiding.heading_spread
     assert dataclasses.replace(cv, hiding=default.hiding) == default, "only the tracker's prediction differs"
@@ -76,17 +79,20 @@ def test_a_checkpoint_of_another_pipeline_is_refused_before_anything_runs(tmp_pa
         run(AblationConfig(out=str(tmp_path / "out"), checkpoint=(f"default={tmp_path / 'missing.pt'}",)))
 
 
-def test_a_paper_checkpoint_is_its_rows_whatever_hiding_tracker_settings_it_recorded(tmp_path):
+def test_a_paper_checkpoint_is_its_rows_whatever_hiding_tracker_and_prediction_settings_it_recorded(tmp_path):
     record = pipeline_record(paper_env(EnvConfig()))
     record["hiding"] = {**record["hiding"], "w_exposure": 12.0, "heading_spread": []}  # unused under the field
+    record["candidates"] = {**record["candidates"], "feature_heading_spread": [-1.0, 0.0, 1.0]}  # unused by its features
     paper = tmp_path / "paper.pt"
     save_checkpoint(paper, {"dqn": {}, "pipeline": record})
     _check_pipeline("paper", str(paper), paper_env(EnvConfig()))
 
 
-def test_rows_of_one_pipeline_share_goal_and_oracle(tmp_path, monkeypatch):
-    ckpt = untrained_checkpoint(tmp_path / "default.pt", EnvConfig())
-    twin = ("twin", "the default again, another network", lambda e: e, "haven")
+def test_rows_that_differ_only_in_what_goal_and_the_oracle_do_not_read_share_them(tmp_path, monkeypatch):
+    # The twin's features predict along heading hypotheses: goal and the oracle do not read features.
+    drift = lambda e: _candidates(e, feature_heading_spread=(-1.0, 0.0, 1.0))  # noqa: E731
+    ckpt = untrained_checkpoint(tmp_path / "drift.pt", drift(EnvConfig()))
+    twin = ("twin", "the default with other features, another network", drift, "haven")
     monkeypatch.setattr("actors.ablation.ROWS", (*ROWS, twin))
     cfg = AblationConfig(
         out=str(tmp_path), maps=(0, 1), episodes=1, rows=("default", "twin"), workers=1, oracle_lookahead=4,

@@ -3,6 +3,7 @@ port per test), the DTQN weights file, the stale-input watchdog, the enemies mes
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import threading
@@ -177,7 +178,10 @@ def test_dtqn_weights_file_loads_and_drives_valid_decisions(tmp_path) -> None:
     model_cfg = ModelConfig()
     model = DTQN(model_cfg)
     path = tmp_path / "checkpoint.pt"
-    pipeline = pipeline_record(EnvConfig())
+    # Features predicted along heading hypotheses: the bridge lays them out from its own period and world.
+    env = EnvConfig()
+    env.candidates = dataclasses.replace(env.candidates, feature_heading_spread=(-1.0, 0.0, 1.0))
+    pipeline = pipeline_record(env)
     save_checkpoint(path, {"dqn": {"model": model_to_dict(model_cfg), "online": model.state_dict(), "updates": 0}, "pipeline": pipeline})
     cfg = BridgeConfig(selector="dtqn", checkpoint=str(path), progress_seconds=0.0)
     selector = RecordingSelector(make_selector(cfg))
@@ -186,7 +190,7 @@ def test_dtqn_weights_file_loads_and_drives_valid_decisions(tmp_path) -> None:
     drive_in_process(robot, planner)
     assert planner.invalid_choices == 0
     assert len(selector.calls) >= 3  # the first decision, then every H = 8 periods
-    assert planner.candidates == EnvConfig().candidates and planner.tracker is not None, "the checkpoint's pipeline"
+    assert planner.candidates == env.candidates and planner.tracker is not None, "the checkpoint's pipeline"
     policy = selector.inner
     for n, (obs, info, choice) in enumerate(selector.calls):
         assert obs["obs"].shape == (9, 3, 21) and obs["obs"].dtype == np.float32
@@ -198,6 +202,8 @@ def test_dtqn_weights_file_loads_and_drives_valid_decisions(tmp_path) -> None:
         assert choice == select_subgoal(q, obs["obs_mask"], info["prev_action"], cfg.hysteresis)
         valid = obs["obs_mask"].astype(bool)
         assert np.allclose(obs["obs"][valid, -1, 0:2], obs["obs"][0, -1, 0:2])  # each candidate row: the robot's x, y
+        chances = obs["obs"][valid, -1, 16:18]  # path_seen, stay_seen: mean chances
+        assert ((chances >= 0) & (chances <= 1)).all()
 
 
 def test_dtqn_selector_reports_unusable_weights(tmp_path) -> None:

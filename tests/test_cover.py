@@ -16,7 +16,7 @@ from actors.tracker import HidingTracker
 from actors.world import World
 from common.candidates import GOAL_ID, OBSTACLE_ID, RING_ID, Candidates, cover_candidates, subgoal_reached
 from common.config import ConfigError, EnvConfig, TrackerConfig, WorldConfig, method_env, paper_env
-from common.features import EXPOSURE_FEATURE_NAMES, candidate_features, exposure_features
+from common.features import EXPOSURE_FEATURE_NAMES, FEATURE_TIMES, candidate_features, exposure_features, feature_hypotheses
 from common.geometry import EnemyState, Obstacles
 from common.pipeline import env_from_record, pipeline_record
 
@@ -117,6 +117,27 @@ def test_exposure_features_see_a_path_through_a_cone_and_a_hidden_cover():
     assert margin[1] > 0 and margin[2] > 0 and margin[3] < 0, "C is inside the sector (the margin ignores occlusion)"
     assert facing[3] == pytest.approx(1.0) and facing[2] < facing[3]
     np.testing.assert_allclose(d_goal, np.hypot(*(np.array([14.0, 14.0]) - pts).T))
+
+
+def test_exposure_features_with_heading_hypotheses_give_the_chance_a_drifting_cone_sees_a_cover():
+    # A still enemy at the origin looks east (60 deg cone); B, 50 deg off its heading, is outside the cone
+    # today and for the constant-velocity prediction, inside it for the +1 sigma track once the drift passes
+    # 20 deg (0.1 sqrt(n) rad does at n = 13 steps, 3.25 s): a chance of one in three at those times.
+    still, v = enemy(0.0, 0.0, 0.0)
+    b = [3.0 * math.cos(math.radians(50)), 3.0 * math.sin(math.radians(50))]
+    pts = np.array([[14.0, 14.0], b])
+    c = Candidates(pts, pts.copy(), np.ones(2, bool), np.full(2, -1), np.arange(2))
+    agent, goal = np.array(b), np.array([14.0, 14.0])
+    cv = exposure_features(agent, goal, c, still, v, Obstacles([]), 1.0)
+    drift = exposure_features(agent, goal, c, still, v, Obstacles([]), 1.0, feature_hypotheses((-1.0, 0.0, 1.0), 0.1, 0.25))
+    assert cv[1, 1] == 0.0, "constant velocity never sees B"
+    steps = np.round(np.asarray(FEATURE_TIMES) / 0.25)
+    expected = np.where(30 + np.degrees(0.1 * np.sqrt(steps)) >= 50, 1 / 3, 0.0).mean()
+    assert expected > 0 and drift[1, 1] == pytest.approx(expected)
+    np.testing.assert_array_equal(drift[:, 2:], cv[:, 2:])  # only the predictions change
+    zero = exposure_features(agent, goal, c, still, v, Obstacles([]), 1.0, feature_hypotheses((0.0,), 0.1, 0.25))
+    np.testing.assert_array_equal(zero, cv)  # one track at zero spread: the constant-velocity prediction
+    assert feature_hypotheses((), 0.1, 0.25) is None
 
 
 def test_exposure_schema_extends_the_papers_sixteen():
@@ -306,6 +327,10 @@ def test_a_pipeline_record_round_trips_and_guards_its_feature_names():
     assert back.hiding == env.hiding and back.hiding.heading_spread == (-1.0, 0.0, 1.0)
     older = {**record, "hiding": {k: v for k, v in record["hiding"].items() if k != "heading_spread"}}
     assert env_from_record(older, env).hiding.heading_spread == (), "recorded before the option: constant velocity"
+    drift = dataclasses.replace(env, candidates=dataclasses.replace(env.candidates, feature_heading_spread=(-1.0, 0.0, 1.0)))
+    assert env_from_record(pipeline_record(drift), env).candidates.feature_heading_spread == (-1.0, 0.0, 1.0)
+    before = {**record, "candidates": {k: v for k, v in record["candidates"].items() if k != "feature_heading_spread"}}
+    assert env_from_record(before, drift).candidates.feature_heading_spread == (), "the features' too"
     assert env_from_record(None, env) == paper_env(env), "a checkpoint from before records is the paper's"
     with pytest.raises(ConfigError, match="features"):
         env_from_record({**record, "feature_names": record["feature_names"][::-1]}, env)

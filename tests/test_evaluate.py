@@ -254,6 +254,19 @@ def test_the_hiding_trackers_settings_count_only_where_it_drives(tmp_path: Path)
         run("hiding", 12.0)
 
 
+def test_the_features_heading_hypotheses_count_only_where_the_features_predict_exposure(tmp_path: Path) -> None:
+    def run(features: str, spread: tuple[float, ...]):
+        env = EnvConfig()
+        env.candidates = dataclasses.replace(env.candidates, features=features, feature_heading_spread=spread)
+        return evaluate(tiny(tmp_path / features, methods=("goal",), maps=(0, 1), episodes=1, gallery_maps=(), env=env))
+
+    assert run("paper", ()).ran == {"goal": 1}
+    assert run("paper", (-1.0, 0.0, 1.0)).skipped == {"goal": 1}, "the paper's features predict nothing"
+    assert run("exposure", ()).ran == {"goal": 1}
+    with pytest.raises(ConfigError, match="another configuration of goal .*feature_heading_spread"):
+        run("exposure", (-1.0, 0.0, 1.0))
+
+
 def test_failing_episodes_are_logged_counted_and_not_written(tmp_path: Path) -> None:
     # A constructor option the policy accepts but cannot use: every episode raises inside the policy.
     report = evaluate(tiny(tmp_path, maps=(0, 1), episodes=2, gallery_maps=(), option=("pf-fov.cfg=3",)))

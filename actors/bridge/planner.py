@@ -32,7 +32,7 @@ from actors.policies.goal import GoalPolicy
 from actors.tracker import HidingTracker
 from common.candidates import centroids, make_candidates, subgoal_reached
 from common.config import EnvConfig, WorldConfig
-from common.features import History, candidate_features
+from common.features import History, candidate_features, feature_hypotheses
 from common.geometry import EnemyState, Obstacles, box_edges, seen_by, visibility_polygons, visibility_union
 
 
@@ -253,8 +253,9 @@ class BridgePlanner:
             cfg.bounds,
         )  # fmt: skip
         features = candidate_features(
-            pos, vel, self.goal, cands, enemies, self.obstacles.edges, len(seeing) > 0, cc.features, enemy_vel, cfg.v_ref
-        )
+            pos, vel, self.goal, cands, enemies, self.obstacles.edges, len(seeing) > 0, cc.features, enemy_vel, cfg.v_ref,
+            feature_hypotheses(tuple(cc.feature_heading_spread), self.pipeline.world.enemy_turn_std, cfg.period),
+        )  # fmt: skip
         seq, pad = self.history.build(features)
         obs = {"obs": seq, "obs_mask": cands.mask.astype(np.uint8), "pad_mask": pad}
         prev = None if self.decision is None else cands.slot_of(self.decision.candidate_id)

@@ -45,7 +45,7 @@ class EvalReport:
     notes: list[str]
 
 
-ADDED_FIELDS = {"preset": "default", "heading_spread": []}
+ADDED_FIELDS = {"preset": "default", "heading_spread": [], "feature_heading_spread": []}
 """Config fields added after results were recorded, with the value that reproduces those results: a record
 without the field matches it (so older results directories still resume)."""
 
