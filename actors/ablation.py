@@ -26,7 +26,7 @@ from pathlib import Path
 from actors.evaluate import EvalConfig, MethodSummary, evaluate, summary_command
 from common.checkpoint import CheckpointError, load_checkpoint
 from common.config import ConfigError, EnvConfig, method_env, paper_env
-from common.pipeline import drives_hiding_tracker, env_from_record, reads_predicted_exposure
+from common.pipeline import env_from_record, settings_read
 from common.runinfo import git_revision
 
 
@@ -102,13 +102,7 @@ def _check_pipeline(row: str, path: str, env: EnvConfig) -> None:
     except CheckpointError as exc:
         raise ConfigError(f"--checkpoint {row}: {exc}") from None
     trained = env_from_record(record, EnvConfig())
-    if not drives_hiding_tracker(env):  # the hiding tracker's settings do not matter under the potential field
-        trained = dataclasses.replace(trained, hiding=env.hiding)
-    if not reads_predicted_exposure(env):  # nor the features' heading hypotheses under the paper's schema
-        trained = dataclasses.replace(
-            trained, candidates=dataclasses.replace(trained.candidates, feature_heading_spread=env.candidates.feature_heading_spread)
-        )
-    if trained != env:
+    if settings_read(trained) != settings_read(env):
         raise ConfigError(f"--checkpoint {row}={path} was trained in another pipeline than the row {row!r}")
 
 

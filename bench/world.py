@@ -11,6 +11,8 @@ Loops (each on evaluation-style maps, fixed seeds, resets included; exposure is 
   history every H = 8 steps) and in the paper's (potential field; visibility polygons, candidates, features and
   history every H = 20 steps), always choosing the goal, and choosing uniformly among the valid candidates
   (what a training actor at epsilon 1 does).
+- env drift-features: the default pipeline with the exposure features predicted along the tracker's heading
+  hypotheses (`--actor.env.candidates.feature-heading-spread -1 0 1`), with its ratio to the default's.
 Per tier (common/world_presets.py, docs/tiers.md): the world floor, pf-fov, the hiding tracker and the env's
 default pipeline choosing uniformly, in each tier's own world (its counts, not --obstacles/--enemies), with
 the ratio to the default tier's figure. Each figure is the best of --repeats runs, as CPU time of this process (`time.process_time`, robust to other
@@ -201,7 +203,11 @@ def main(argv: list[str] | None = None) -> int:
     for name, loop in (("pf-fov", pf_fov), ("hiding tracker", hiding)):
         cpu, wall = best_rate(lambda: loop(cfg, args.episodes), args.repeats)
         print(f"  {name:22s} {cpu:8.0f} | {wall:8.0f}   {cpu / floor_cpu:.2f}x the floor")
-    for pipeline, env_cfg in (("default", cfg), ("paper", paper_env(cfg))):
+    # The features' heading hypotheses (an option, docs/method.md) change only the features, so the same
+    # choices give the same episodes: the ratio to the default is their cost.
+    drift = dataclasses.replace(cfg, candidates=dataclasses.replace(cfg.candidates, feature_heading_spread=(-1.0, 0.0, 1.0)))
+    rates: dict[str, float] = {}
+    for pipeline, env_cfg in (("default", cfg), ("paper", paper_env(cfg)), ("drift-features", drift)):
         for uniform in (False, True):
             counts: list[tuple[int, int]] = []
 
@@ -212,9 +218,11 @@ def main(argv: list[str] | None = None) -> int:
             cpu, wall = best_rate(loop, args.repeats)
             steps, decisions = counts[-1]
             label = f"env {pipeline} ({'uniform' if uniform else 'goal'})"
+            rates[label] = cpu
+            versus = f", {cpu / rates[label.replace(pipeline, 'default')]:.3f}x the default's" if pipeline == "drift-features" else ""
             print(
-                f"  {label:22s} {cpu:8.0f} | {wall:8.0f}   {cpu / floor_cpu:.2f}x the floor, "
-                f"{steps / decisions:.1f} steps per decision"
+                f"  {label:28s} {cpu:8.0f} | {wall:8.0f}   {cpu / floor_cpu:.2f}x the floor, "
+                f"{steps / decisions:.1f} steps per decision{versus}"
             )
             if pipeline == "default" and uniform:
                 verdict = "met" if cpu >= ACTOR_GOAL else "NOT met"

@@ -16,17 +16,17 @@ PIPELINE_FIELDS = ("candidates", "reward", "controller", "tracker", "hiding")
 """The EnvConfig fields a checkpoint records; the world is the evaluator's."""
 
 
-def drives_hiding_tracker(env: EnvConfig, own_tracker: bool = False) -> bool:
-    """Whether a subgoal method in `env` is driven by the hiding tracker, so that its settings (`env.hiding`)
-    bear on the results: not under the potential field, nor for a method with a tracker of its own
-    (lstm-mpc's MPPI)."""
-    return env.tracker == "hiding" and not own_tracker
-
-
-def reads_predicted_exposure(env: EnvConfig) -> bool:
-    """Whether `env`'s features predict exposure, so that their heading hypotheses
-    (`candidates.feature_heading_spread`) bear on the results: not with the paper's schema."""
-    return env.candidates.features != "paper"
+def settings_read(env: EnvConfig, own_tracker: bool = False) -> dict[str, Any]:
+    """`env` as a dict without the settings a subgoal method in it does not read, so they cannot tell two
+    pipelines apart: the hiding tracker's (`hiding`) when that tracker does not drive the method (under the
+    potential field, or for a method with a tracker of its own, as lstm-mpc's MPPI), and the features' heading
+    hypotheses (`candidates.feature_heading_spread`) when the features predict no exposure (the paper's)."""
+    read = to_dict(env)
+    if env.tracker != "hiding" or own_tracker:
+        del read["hiding"]
+    if env.candidates.features == "paper":
+        del read["candidates"]["feature_heading_spread"]
+    return read
 
 
 def pipeline_record(env: EnvConfig) -> dict[str, Any]:

@@ -23,7 +23,7 @@ from actors.evaluate.config import EvalConfig
 from actors.policies import LOW_LEVEL, METHODS, SUBGOAL, is_subgoal_policy, make_policy
 from actors.rollout import policy_env, run_episode
 from common.config import ConfigError, EnvConfig, to_dict
-from common.pipeline import drives_hiding_tracker, reads_predicted_exposure
+from common.pipeline import settings_read
 
 METHOD_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
@@ -112,13 +112,8 @@ def build_methods(cfg: EvalConfig) -> tuple[list[MethodSpec], dict[str, Any], li
         env = policy_env(policy, cfg.env) if subgoal else cfg.env
         described = {k: (f"{v} (sha256 {_file_sha256(v)})" if k == "checkpoint" else v) for k, v in kwargs.items()}
         # What the results depend on: a low-level method sees only the world of the env config, a subgoal
-        # method the hiding tracker's settings only when that tracker drives it, and the features' heading
-        # hypotheses only when its features predict exposure.
-        env_part = to_dict(env) if subgoal else {"world": to_dict(env.world)}
-        if subgoal and not drives_hiding_tracker(env, hasattr(policy, "tracker")):
-            del env_part["hiding"]
-        if subgoal and not reads_predicted_exposure(env):
-            del env_part["candidates"]["feature_heading_spread"]
+        # method the settings it reads.
+        env_part = settings_read(env, hasattr(policy, "tracker")) if subgoal else {"world": to_dict(env.world)}
         description = {"method": method, "kwargs": described, "env": env_part}
         fingerprint = hashlib.sha256(json.dumps(description, sort_keys=True, default=repr).encode()).hexdigest()
         specs.append(MethodSpec(name, method, kwargs, subgoal, env, fingerprint, description))
