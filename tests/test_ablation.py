@@ -24,6 +24,7 @@ def test_rows_change_one_thing_each_against_their_anchor():
     assert envs["paper+H8"].candidates.decision_steps == 8 and envs["paper+H8"].tracker == "pf"
     assert envs["default-pf"].tracker == "pf" and envs["default-pf"].candidates == default.candidates
     assert envs["default-H20"].candidates.decision_steps == 20
+    assert envs["default+cover"] == _candidates(default, generator="cover", max_candidates=15)
     drift = envs["default+drift-features"]
     assert drift.candidates.feature_heading_spread == drift.hiding.heading_spread == (-1.0, 0.0, 1.0)
     assert _candidates(drift, feature_heading_spread=()) == default, "only the features' prediction differs"
