@@ -125,9 +125,7 @@ def run(cfg: AblationConfig) -> list[tuple[str, str, dict[str, MethodSummary]]]:
         env = make_env(EnvConfig())
         # Neither goal nor the oracle reads the reward or the features' predictions, so rows that differ only
         # in those or in training options share one measurement of the two.
-        acting = dataclasses.replace(
-            env, reward=EnvConfig().reward, candidates=dataclasses.replace(env.candidates, feature_heading_spread=())
-        )
+        acting = dataclasses.replace(constant_velocity_features(env), reward=EnvConfig().reward)
         same = next((found for pipeline, found in measured if pipeline == acting), None)
         methods = ([] if same else ["goal", "oracle"]) + ([method] if name in trained else [])
         by_method = dict(same or {})

@@ -206,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     # The features' heading hypotheses (an option, docs/method.md) change only the features, so the same
     # choices give the same episodes: the ratio to the default is their cost.
     drift = dataclasses.replace(cfg, candidates=dataclasses.replace(cfg.candidates, feature_heading_spread=(-1.0, 0.0, 1.0)))
-    rates: dict[str, float] = {}
+    rates: dict[tuple[str, bool], float] = {}
     for pipeline, env_cfg in (("default", cfg), ("paper", paper_env(cfg)), ("drift-features", drift)):
         for uniform in (False, True):
             counts: list[tuple[int, int]] = []
@@ -218,8 +218,8 @@ def main(argv: list[str] | None = None) -> int:
             cpu, wall = best_rate(loop, args.repeats)
             steps, decisions = counts[-1]
             label = f"env {pipeline} ({'uniform' if uniform else 'goal'})"
-            rates[label] = cpu
-            versus = f", {cpu / rates[label.replace(pipeline, 'default')]:.3f}x the default's" if pipeline == "drift-features" else ""
+            rates[pipeline, uniform] = cpu
+            versus = f", {cpu / rates['default', uniform]:.3f}x the default's" if pipeline == "drift-features" else ""
             print(
                 f"  {label:28s} {cpu:8.0f} | {wall:8.0f}   {cpu / floor_cpu:.2f}x the floor, "
                 f"{steps / decisions:.1f} steps per decision{versus}"
