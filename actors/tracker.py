@@ -15,7 +15,8 @@ The potential field (actors/controller.py, the paper's tracker) tests its antici
 *current* position against predicted enemies and pushes "away" from a seeing enemy, which stalls it inside a
 cone; this tracker tests the positions the agent would occupy at the predicted times. Its only state is the
 last plan, held for `replan_steps` steps (a shallow copy carries it into a cloned world for the oracle).
-Vectorized numpy over a dozen rollouts tested at a few times (bench/world.py has its cost).
+Numpy over a dozen rollouts tested at a few times; the exposure test and the clearance, most of the cost,
+are compiled (common/geometry.py, actors/policies/_planning.py; bench/world.py has the cost).
 """
 
 from __future__ import annotations

@@ -18,6 +18,12 @@ default pipeline choosing uniformly, in each tier's own world (its counts, not -
 the ratio to the default tier's figure. Each figure is the best of --repeats runs, as CPU time of this process (`time.process_time`, robust to other
 load on a shared machine) and as wall time. Ratios are against the world floor measured in the same process.
 
+Exposure and clearance kernels: the compiled `HeadingHypotheses.seen_chance` (the hiding tracker's exposure
+test, numba) and `Clearance` on the tracker's own queries (its fan's rollout points at the tested times, on
+snapshots of evaluation episodes), each against the straightforward vectorized numpy construction run in the
+same process (sector-or-ring test, then every segment against every edge; signed distance to every edge),
+with whether the two agree.
+
 Visibility polygon: median time of one `visibility_polygon` call over random enemy poses, the per-polygon
 time of the batched `visibility_polygons`, and, as the baseline in the same process, the straightforward
 construction (ray-cast sector polygon and ring polygon, repaired, then united) with the mean relative area
@@ -38,6 +44,7 @@ import shapely
 from shapely.geometry import Polygon
 
 from actors.env import HavenNavEnv
+from actors.policies._planning import Clearance
 from actors.policies.pf_fov import PotentialFieldPolicy
 from actors.tracker import HidingTracker
 from actors.world import World
@@ -46,6 +53,7 @@ from common.world_presets import TIERS
 from common.geometry import (
     EnemyState,
     cast_rays,
+    segments_blocked,
     visibility_polygon,
     visibility_polygons,
     visibility_union,
@@ -150,6 +158,64 @@ def timed(fn: Callable[[], object]) -> tuple[object, float, float]:
     return out, time.perf_counter() - w0, time.process_time() - c0
 
 
+def numpy_seen_chance(hypotheses, points: np.ndarray, enemies: EnemyState, velocity: np.ndarray, edges) -> np.ndarray:
+    """`HeadingHypotheses.seen_chance` as vectorized numpy: every track's sector-or-ring test at once, then
+    the pairs in view against every edge."""
+    drift, walk = hypotheses.drift, hypotheses.walk  # (T, J), (T, J, 2)
+    T, J, M = len(drift), drift.shape[1], enemies.count
+    heading = enemies.heading[None, :, None] + drift[:, None, :]  # (T, M, J)
+    ux, uy = (velocity * hypotheses.dt).T[:, None, :, None]
+    wx, wy = walk[:, None, :, 0], walk[:, None, :, 1]
+    tracks = enemies.pos[None, :, None] + np.stack([ux * wx - uy * wy, uy * wx + ux * wy], axis=-1)  # (T, M, J, 2)
+    rel = points[:, :, None, None] - tracks[None]  # (K, T, M, J, 2)
+    dist = np.hypot(rel[..., 0], rel[..., 1])
+    along = rel[..., 0] * np.cos(heading) + rel[..., 1] * np.sin(heading)
+    cos_half = np.cos(np.asarray(enemies.aperture, dtype=float) / 2)[None, None, :, None]
+    in_view = ((dist <= enemies.fov_range) & (along >= dist * cos_half)) | (dist <= enemies.ring_range)
+    k, t, m, j = np.nonzero(in_view)
+    seen = np.zeros_like(in_view)
+    seen[k, t, m, j] = ~segments_blocked(tracks[t, m, j], points[k, t], edges)
+    return 1.0 - np.prod(1.0 - seen.sum(axis=3) / J, axis=2)
+
+
+def bench_kernels(cfg: EnvConfig, count: int) -> None:
+    """The compiled exposure test and clearance against numpy, on the hiding tracker's own queries."""
+    tracker = HidingTracker(cfg.hiding)
+    times: dict[str, list[float]] = {
+        key: [] for key in ("seen compiled", "seen numpy", "clearance compiled", "clearance numpy")
+    }
+    agree, worst = True, 0.0
+    for world, enemies in poses(cfg, count):
+        tracker.bind(cfg.world, world.obstacles)
+        # The fan's rollout points from a standstill at a random point: what one planning step tests.
+        rng = np.random.default_rng(len(times["seen numpy"]))
+        start = rng.uniform(-4.0, 14.0, 2)
+        v = tracker.fan[:, None, :] * (1 - tracker.lag)
+        points = start + tracker.dt * np.cumsum(v, axis=1)
+        tested, near = points[:, tracker.exposure_index], points[:, : tracker.contact_steps]
+        hyp, vel, edges = tracker.hypotheses, world.enemy_velocity, world.obstacle_edges
+        fast, _, c_fast = timed(lambda: hyp.seen_chance(tested, enemies, vel, edges))
+        ref, _, c_ref = timed(lambda: numpy_seen_chance(hyp, tested, enemies, vel, edges))
+        agree &= bool(np.array_equal(fast, ref))
+        gap, _, g_fast = timed(lambda: tracker.clearance(near))
+        flat = near.reshape(-1, 2)
+        full, _, g_ref = timed(lambda: np.minimum(world.obstacles.signed_distance(flat), tracker.clearance.walls(flat)))
+        worst = max(worst, float(np.abs(gap.ravel() - full).max()))
+        for key, value in zip(times, (c_fast, c_ref, g_fast, g_ref), strict=True):
+            times[key].append(value)
+    med = {k: statistics.median(v) * 1e6 for k, v in times.items()}
+    print(f"hiding tracker's kernels, median us CPU per planning step ({count} snapshots, a fan of {len(tracker.fan)}):")
+    print(
+        f"  exposure (heading hypotheses)  compiled {med['seen compiled']:7.1f} | numpy {med['seen numpy']:7.1f}   "
+        f"{med['seen numpy'] / med['seen compiled']:.1f}x, bit for bit: {'yes' if agree else 'NO'}"
+    )
+    print(
+        f"  clearance                      compiled {med['clearance compiled']:7.1f} | "
+        f"numpy {med['clearance numpy']:7.1f}   "
+        f"{med['clearance numpy'] / med['clearance compiled']:.1f}x, largest difference {worst:.1e} m"
+    )
+
+
 def bench_polygons(cfg: EnvConfig, count: int) -> None:
     wc = cfg.world
     snaps = poses(cfg, count)
@@ -227,6 +293,7 @@ def main(argv: list[str] | None = None) -> int:
             if pipeline == "default" and uniform:
                 verdict = "met" if cpu >= ACTOR_GOAL else "NOT met"
                 print(f"  a training actor's budget, >= {ACTOR_GOAL} steps/s per core in the default pipeline: {verdict}")
+    bench_kernels(cfg, args.polygons)
     bench_polygons(cfg, args.polygons)
     if args.tiers:
         bench_tiers(args.episodes, args.repeats)

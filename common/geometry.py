@@ -4,7 +4,9 @@ Two views of the same sensing model, each where it is cheapest:
 - `seen_by`: the exact test (sector or ring, then line of sight) of points against enemies. Small queries
   (the agent's exposure every step, the controller's predicted FoVs, n_vis) run as plain-float loops with
   a bounding-box-culled line-of-sight test; large ones as vectorized numpy. Both evaluate the same formulas
-  in the same order, so they agree bit for bit.
+  in the same order, so they agree bit for bit. The same test against predicted enemies, which the
+  planners and the hiding tracker ask every step (`seen_by_tracks`, `HeadingHypotheses.seen_chance`), is
+  compiled with numba, again with the same formulas in the same order.
 - `visibility_polygon(s)`: ray-cast, non-convex shapely polygons of what enemies see, for region questions
   (candidate masking, baselines' exposure penalties, rendering).
 Obstacles arrive either as a flat edge array (E, 2, 2) built by `polygon_edges` or as an `Obstacles`, which
@@ -18,6 +20,7 @@ import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import pymunk
 import shapely
@@ -190,19 +193,16 @@ class HeadingHypotheses:
         self, points: np.ndarray, enemies: EnemyState, enemy_velocity: np.ndarray, occluders: np.ndarray
     ) -> np.ndarray:
         """(K, T): the chance over the tracks (equally likely) that any enemy sees point (k, t) at time t."""
-        M, J = enemies.count, self.drift.shape[1]
         # Both the cone and the motion turn by the drift (in the world an enemy walks where it looks; a
         # perceived one may not, so each keeps its own direction).
-        headings = enemies.heading[None, :, None] + self.drift[:, None, :]  # (T, M, J)
-        ux, uy = (enemy_velocity * self.dt).T[:, None, :, None]  # one step of each enemy, (1, M, 1)
-        wx, wy = self.walk[:, None, :, 0], self.walk[:, None, :, 1]  # (T, 1, J)
-        tracks = enemies.pos[None, :, None] + np.stack([ux * wx - uy * wy, uy * wx + ux * wy], axis=-1)
-        T = len(self.drift)
-        seen = seen_by_tracks(
-            points, tracks.reshape(T, M * J, 2), headings.reshape(T, M * J),
-            np.repeat(enemies.aperture, J if len(enemies.aperture) == M else 1), enemies, occluders,
-        ).reshape(*points.shape[:2], M, J)  # fmt: skip
-        return 1.0 - np.prod(1.0 - seen.sum(axis=3) / J, axis=2)
+        headings = np.asarray(enemies.heading, dtype=float)[None, :, None] + self.drift[:, None, :]  # (T, M, J)
+        return _hypotheses_seen_chance(
+            np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(enemies.pos, dtype=float),
+            np.asarray(enemy_velocity, dtype=float).reshape(-1, 2) * self.dt, self.walk, np.cos(headings),
+            np.sin(headings),
+            _cos_half(enemies.aperture, enemies.count), float(enemies.fov_range), float(enemies.ring_range),
+            _edge_array(occluders),
+        )  # fmt: skip
 
 
 def seen_by_tracks(
@@ -216,35 +216,97 @@ def seen_by_tracks(
     """(K, T, M) bool: point (k, t) would be seen by a sensor at tracks[t, m] (T, M, 2) looking along
     headings[t, m] ((T, M) or (1, M) for all times) with full aperture apertures[m] ((M,), or (1,) for all)
     and `enemies`' ranges: the test of `seen_by` (sector or ring, then line of sight through the occluders)
-    for any predicted motion, one track per hypothesis. Called every planning step: plain numpy, few calls."""
-    points = np.asarray(points, dtype=float)
-    K, T = points.shape[:2]
-    M = tracks.shape[1]
-    seen = np.zeros((K, T, M), dtype=bool)
-    if M == 0 or K * T == 0:
-        return seen
-    # Drop the tracks that never come within sensing range of any point (a cheap bound first).
-    flat = points.reshape(-1, 2)
-    centre = flat.sum(axis=0) / len(flat)
-    spread = math.sqrt(((flat - centre) ** 2).sum(axis=1).max())
-    offset = tracks - centre
-    gap = np.sqrt((offset * offset).sum(axis=2)).min(axis=0) - spread
-    near = np.flatnonzero(gap <= max(enemies.fov_range, enemies.ring_range))
-    if len(near) == 0:
-        return seen
-    epos, heading = tracks[:, near], headings[:, near]
-    aperture = apertures[near] if len(apertures) == M else apertures
-    rx = points[:, :, None, 0] - epos[None, :, :, 0]  # (K, T, M')
-    ry = points[:, :, None, 1] - epos[None, :, :, 1]
-    dist = np.hypot(rx, ry)
-    along = rx * np.cos(heading) + ry * np.sin(heading)
-    in_sector = (dist <= enemies.fov_range) & (along >= dist * np.cos(aperture / 2))
-    ki, ti, mi = np.nonzero(in_sector | (dist <= enemies.ring_range))
-    if len(ki) == 0:
-        return seen
-    blocked = segments_blocked(epos[ti, mi], points[ki, ti], occluders)
-    seen[ki[~blocked], ti[~blocked], near[mi[~blocked]]] = True
+    for any predicted motion, one track per hypothesis. Called every planning step, so compiled
+    (`_seen_by_tracks`)."""
+    headings = np.asarray(headings, dtype=float)
+    return _seen_by_tracks(
+        np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(tracks, dtype=float), np.cos(headings),
+        np.sin(headings), _cos_half(apertures, tracks.shape[1]), float(enemies.fov_range),
+        float(enemies.ring_range), _edge_array(occluders),
+    )  # fmt: skip
+
+
+def _cos_half(apertures: np.ndarray, count: int) -> np.ndarray:
+    """cos(aperture / 2) per sensor, (count,), from one aperture per sensor or one for all."""
+    cos_half = np.cos(np.asarray(apertures, dtype=float).reshape(-1) / 2)
+    return cos_half if len(cos_half) == count else np.full(count, cos_half[0])
+
+
+def _edge_array(occluders: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(occluders, dtype=float).reshape(-1, 2, 2)
+
+
+# The compiled kernels below evaluate the sector-or-ring test and `segments_blocked`'s crossing test in the
+# same order on plain floats (the trigonometry stays in numpy), so they give what the vectorized numpy they
+# replaced gave, bit for bit (bench/world.py checks); numpy spent a planning step in ~100 calls on arrays of
+# a few hundred elements.
+
+
+@numba.njit(cache=True)
+def _sees(ex, ey, rx, ry, ch, sh, cos_half, fov_range, ring_range, edges):
+    """Whether a sensor at (ex, ey) facing (ch, sh) sees the point (ex + rx, ey + ry): sector or ring, then
+    no edge crossed (stopping at the first)."""
+    dist = math.hypot(rx, ry)
+    if not (dist <= ring_range or (dist <= fov_range and rx * ch + ry * sh >= dist * cos_half)):
+        return False
+    for i in range(edges.shape[0]):
+        ax, ay = edges[i, 0, 0], edges[i, 0, 1]
+        wx, wy = edges[i, 1, 0] - ax, edges[i, 1, 1] - ay
+        denom = rx * wy - ry * wx
+        if abs(denom) < _EPS:
+            continue
+        apx, apy = ax - ex, ay - ey
+        along = (apx * wy - apy * wx) / denom
+        if _END_TOL < along < 1 - _END_TOL and 0 <= (apx * ry - apy * rx) / denom <= 1:
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def _seen_by_tracks(points, tracks, cos_h, sin_h, cos_half, fov_range, ring_range, edges):
+    """`seen_by_tracks` on prepared arrays (cos_h, sin_h: (T, M) or (1, M))."""
+    K, T, M = points.shape[0], points.shape[1], tracks.shape[1]
+    seen = np.zeros((K, T, M), dtype=np.bool_)
+    for t in range(T):
+        th = t if cos_h.shape[0] > 1 else 0
+        for m in range(M):
+            ex, ey = tracks[t, m, 0], tracks[t, m, 1]
+            for k in range(K):
+                seen[k, t, m] = _sees(
+                    ex, ey, points[k, t, 0] - ex, points[k, t, 1] - ey, cos_h[th, m], sin_h[th, m], cos_half[m],
+                    fov_range, ring_range, edges,
+                )  # fmt: skip
     return seen
+
+
+@numba.njit(cache=True)
+def _hypotheses_seen_chance(points, pos, step, walk, cos_h, sin_h, cos_half, fov_range, ring_range, edges):
+    """`HeadingHypotheses.seen_chance` on prepared arrays: track j of enemy m at time t is at pos[m] plus
+    walk[t, j] turned into the frame of its step (M, 2); cos_h, sin_h: (T, M, J)."""
+    K, T, M, J = points.shape[0], points.shape[1], pos.shape[0], walk.shape[1]
+    chance = np.empty((K, T))
+    tracks = np.empty((T, M, J, 2))
+    for t in range(T):
+        for m in range(M):
+            ux, uy = step[m, 0], step[m, 1]
+            for j in range(J):
+                wx, wy = walk[t, j, 0], walk[t, j, 1]
+                tracks[t, m, j, 0] = pos[m, 0] + (ux * wx - uy * wy)
+                tracks[t, m, j, 1] = pos[m, 1] + (uy * wx + ux * wy)
+    for k in range(K):
+        for t in range(T):
+            unseen = 1.0
+            for m in range(M):
+                count = 0
+                for j in range(J):
+                    ex, ey = tracks[t, m, j, 0], tracks[t, m, j, 1]
+                    count += _sees(
+                        ex, ey, points[k, t, 0] - ex, points[k, t, 1] - ey, cos_h[t, m, j], sin_h[t, m, j],
+                        cos_half[m], fov_range, ring_range, edges,
+                    )  # fmt: skip
+                unseen *= 1.0 - count / J
+            chance[k, t] = 1.0 - unseen
+    return chance
 
 
 def sees_point(

@@ -12,7 +12,9 @@ from typing import Any
 
 from common.files import atomic_write_text
 
-PACKAGES = ("haven-nav", "torch", "numpy", "eclipse-zenoh", "pymunk", "shapely", "msgpack", "mcap", "gymnasium", "rosbags")
+PACKAGES = (
+    "haven-nav", "torch", "numpy", "numba", "eclipse-zenoh", "pymunk", "shapely", "msgpack", "mcap", "gymnasium", "rosbags"
+)  # fmt: skip
 
 
 def git_revision() -> str:

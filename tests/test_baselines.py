@@ -127,6 +127,22 @@ def test_clearance_and_exposure_agree_with_the_geometry_module():
     assert expected.sum() > 20
 
 
+def test_clearance_near_a_centre_ignores_only_obstacles_out_of_reach():
+    world = World(WorldConfig(), 1001, 0)
+    clearance = Clearance(world.obstacles, world.cfg.bounds)
+    rng = np.random.default_rng(1)
+    checked = 0
+    for centre in rng.uniform(-4.0, 14.0, (40, 2)):
+        pts = centre + rng.uniform(-0.5, 0.5, (30, 2))
+        full, near = clearance(pts), clearance(pts, centre, 2.0)
+        assert (near >= full).all(), "leaving obstacles out can only open space"
+        # An obstacle surface within 1.5 m of a point 0.5 m from the centre is within the 2 m reach.
+        close = full <= 1.5
+        np.testing.assert_array_equal(near[close], full[close])
+        checked += close.sum()
+    assert checked > 200
+
+
 def test_exposure_predicts_moving_enemies():
     e = enemy(0.0, 0.0, 0.0)
     point = np.array([[[0.0, 4.0], [0.0, 4.0]]])  # (1, 2, 2): the same point now and in 10 s

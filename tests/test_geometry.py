@@ -11,6 +11,7 @@ from shapely.geometry import LineString, Point, Polygon
 
 from common.geometry import (
     EnemyState,
+    HeadingHypotheses,
     Obstacles,
     box_edges,
     cast_rays,
@@ -18,6 +19,7 @@ from common.geometry import (
     in_field_of_view,
     points_in,
     seen_by,
+    seen_by_tracks,
     segments_blocked,
     visibility_polygon,
     visibility_polygons,
@@ -105,6 +107,57 @@ def test_seen_by_matches_brute_force_on_random_scenes(seed):
     assert np.array_equal(scalar, ref)
     assert np.array_equal(seen_by(pts, enemies, obstacles), ref)  # large query with Obstacles: vectorized
     assert list(enemies_seeing(pts[0], enemies, obstacles)) == list(np.flatnonzero(ref[0]))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_seen_by_tracks_matches_brute_force_per_time_and_track(seed):
+    """The compiled test against moved sensors: per-time headings and per-track apertures, then one heading
+    row and one aperture for all, each (time, track) checked as an enemy of its own by the brute force."""
+    obstacles, shapes, enemies = random_scene(seed, n_enemies=3)
+    rng = np.random.default_rng(200 + seed)
+    T, M = 3, enemies.count
+    tracks = enemies.pos[None] + rng.uniform(-1.5, 1.5, (T, M, 2))
+    while (inside := obstacles.signed_distance(tracks.reshape(-1, 2)) < 0.3).any():  # sensors stay outside
+        tracks.reshape(-1, 2)[inside] = enemies.pos[np.flatnonzero(inside) % M]
+    headings = enemies.heading[None] + rng.uniform(-0.8, 0.8, (T, M))
+    pts = tracks[:, rng.integers(0, M, 150)].transpose(1, 0, 2) + rng.uniform(-5.5, 5.5, (150, T, 2))
+    for heads, apertures in ((headings, enemies.aperture), (headings[:1], enemies.aperture[:1])):
+        seen = seen_by_tracks(pts, tracks, heads, apertures, enemies, obstacles.edges)
+        assert seen.shape == (150, T, M)
+        for t in range(T):
+            moved = EnemyState(
+                tracks[t], heads[min(t, len(heads) - 1)], np.broadcast_to(apertures, (M,)), FOV, RING
+            )  # fmt: skip
+            ref = np.array([reference_seen(p, moved, shapes) for p in pts[:, t]])
+            assert 0.02 < ref.mean() < 0.6, "scene should mix seen and unseen pairs"
+            assert np.array_equal(seen[:, t], ref)
+    none = seen_by_tracks(pts, tracks[:, :0], headings[:, :0], enemies.aperture[:0], enemies, obstacles.edges)
+    assert none.shape == (150, T, 0)
+
+
+def test_heading_hypotheses_chance_is_the_share_of_tracks_that_see():
+    """Each enemy is seen by the share of its tracks that see the point, the enemies independently: against
+    the tracks laid out by hand (turned by the drift, walked along the enemy's present motion)."""
+    obstacles, _, enemies = random_scene(5, n_enemies=4)
+    hypotheses = HeadingHypotheses.after(np.array([3, 10, 25]), (-1.0, 0.0, 1.0), 0.05, 0.2)
+    velocity = 0.3 * np.stack([np.cos(enemies.heading), np.sin(enemies.heading)], axis=1)
+    rng = np.random.default_rng(6)
+    pts = enemies.pos[rng.integers(0, enemies.count, 200)][:, None] + rng.uniform(-5.0, 5.0, (200, 3, 2))
+    chance = hypotheses.seen_chance(pts, enemies, velocity, obstacles.edges)
+    J = 3
+    share = np.zeros((200, 3, enemies.count))
+    for j in range(J):
+        drift = hypotheses.drift[:, j]  # (T,)
+        wx, wy = hypotheses.walk[:, j, 0][:, None], hypotheses.walk[:, j, 1][:, None]  # (T, 1)
+        ux, uy = velocity[:, 0] * 0.2, velocity[:, 1] * 0.2  # one step, (M,)
+        tracks = enemies.pos[None] + np.stack([ux * wx - uy * wy, uy * wx + ux * wy], axis=-1)  # (T, M, 2)
+        heading = enemies.heading[None] + drift[:, None]
+        share += seen_by_tracks(pts, tracks, heading, enemies.aperture, enemies, obstacles.edges)
+    expected = 1.0 - np.prod(1.0 - share / J, axis=2)
+    np.testing.assert_allclose(chance, expected, rtol=0, atol=1e-12)
+    assert 0.05 < (chance > 0).mean() < 0.8 and ((chance > 0) & (chance < 1)).any(), "some tracks see, some not"
+    none = EnemyState(np.zeros((0, 2)), np.zeros(0), np.zeros(0), FOV, RING)
+    assert not hypotheses.seen_chance(pts, none, np.zeros((0, 2)), obstacles.edges).any()
 
 
 def sector_probe(heading: float, off: float, dist: float) -> np.ndarray:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from common.config import WorldConfig
@@ -117,7 +118,8 @@ class Clearance:
     `Obstacles.signed_distance` tests every point against every edge of the map (2 to 5 ms for a DWA's
     ~800 rollout points on this machine); a planner only needs the obstacles near the agent, so this
     evaluates just the obstacles whose circumcircle comes within `reach` of a centre, in the same way (nearest
-    point on each edge, convex inside test). Walls count too: the agent collides with them as with obstacles.
+    point on each edge, convex inside test), compiled (`_clearance`). Walls count too: the agent collides with
+    them as with obstacles.
     """
 
     def __init__(self, obstacles: Obstacles, bounds: tuple[float, float, float, float]):
@@ -129,7 +131,7 @@ class Clearance:
         self._ax, self._ay = edges[:, 0, 0].copy(), edges[:, 0, 1].copy()
         self._ex, self._ey = edges[:, 1, 0] - self._ax, edges[:, 1, 1] - self._ay
         self._ee = np.maximum(self._ex**2 + self._ey**2, 1e-12)
-        self._owner = np.repeat(np.arange(len(polys)), [len(p) for p in polys])
+        self._starts = np.cumsum([0] + [len(p) for p in polys])  # polygon o's edges: [starts[o], starts[o + 1])
 
     def walls(self, points: np.ndarray) -> np.ndarray:
         """(P,) distance from each point to the nearest wall surface."""
@@ -140,29 +142,40 @@ class Clearance:
     def __call__(self, points: np.ndarray, centre: np.ndarray | None = None, reach: float = math.inf) -> np.ndarray:
         """Signed clearance of points (..., 2); obstacles farther than `reach` from `centre` are ignored."""
         points = np.asarray(points, dtype=float)
-        shape = points.shape[:-1]
-        pts = points.reshape(-1, 2)
-        out = self.walls(pts)
-        if len(self._centre):
-            near = np.ones(len(self._centre), dtype=bool)
-            if centre is not None and math.isfinite(reach):
-                near = np.hypot(*(self._centre - np.asarray(centre, dtype=float)).T) - self._radius <= reach
-            if near.any():
-                out = np.minimum(out, self._obstacle_distance(pts, np.flatnonzero(near[self._owner])))
-        return out.reshape(shape)
+        pts = np.ascontiguousarray(points.reshape(-1, 2))
+        near = np.ones(len(self._centre), dtype=bool)
+        if centre is not None and math.isfinite(reach):
+            near = np.hypot(*(self._centre - np.asarray(centre, dtype=float)).T) - self._radius <= reach
+        return _clearance(
+            pts, *self.bounds, WALL_RADIUS, near, self._starts, self._ax, self._ay, self._ex, self._ey, self._ee
+        ).reshape(points.shape[:-1])
 
-    def _obstacle_distance(self, pts: np.ndarray, edges: np.ndarray) -> np.ndarray:
-        ax, ay, ex, ey = self._ax[edges], self._ay[edges], self._ex[edges], self._ey[edges]
-        rx = pts[:, 0:1] - ax  # (P, E)
-        ry = pts[:, 1:2] - ay
-        t = np.clip((rx * ex + ry * ey) / self._ee[edges], 0.0, 1.0)
-        dist = np.hypot(rx - t * ex, ry - t * ey).min(axis=1)
-        # Counter-clockwise convex polygons: inside when left of (or on) every edge of one polygon.
-        left = ex * ry - ey * rx >= 0
-        owner = self._owner[edges]
-        starts = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
-        inside = np.logical_and.reduceat(left, starts, axis=1).any(axis=1)
-        return np.where(inside, -dist, dist)
+
+@numba.njit(cache=True)
+def _clearance(pts, x0, y0, x1, y1, wall_radius, near, starts, ax, ay, ex, ey, ee):
+    """`Clearance.__call__` on prepared arrays: the nearer of the walls and the near obstacles' edges (nearest
+    point on each edge), negative when inside one (left of or on every edge of a counter-clockwise convex
+    polygon). Compiled because the hiding tracker asks every other step for a few dozen points, where numpy
+    spent its time on call overhead; the formulas are those of the vectorized version it replaced, in the
+    same order, so its decisions did not change."""
+    out = np.empty(pts.shape[0])
+    for p in range(pts.shape[0]):
+        x, y = pts[p, 0], pts[p, 1]
+        wall = min(min(x - x0, x1 - x), min(y - y0, y1 - y)) - wall_radius
+        dist, inside, any_near = math.inf, False, False
+        for o in range(len(starts) - 1):
+            if not near[o]:
+                continue
+            any_near = True
+            left = True
+            for i in range(starts[o], starts[o + 1]):
+                rx, ry = x - ax[i], y - ay[i]
+                t = min(max((rx * ex[i] + ry * ey[i]) / ee[i], 0.0), 1.0)
+                dist = min(dist, math.hypot(rx - t * ex[i], ry - t * ey[i]))
+                left = left and ex[i] * ry - ey[i] * rx >= 0
+            inside = inside or left
+        out[p] = min(wall, -dist if inside else dist) if any_near else wall
+    return out
 
 
 def wrap(angle: np.ndarray | float) -> np.ndarray | float:
