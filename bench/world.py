@@ -18,11 +18,12 @@ default pipeline choosing uniformly, in each tier's own world (its counts, not -
 the ratio to the default tier's figure. Each figure is the best of --repeats runs, as CPU time of this process (`time.process_time`, robust to other
 load on a shared machine) and as wall time. Ratios are against the world floor measured in the same process.
 
-Exposure and clearance kernels: the compiled `HeadingHypotheses.seen_chance` (the hiding tracker's exposure
-test, numba) and `Clearance` on the tracker's own queries (its fan's rollout points at the tested times, on
-snapshots of evaluation episodes), each against the straightforward vectorized numpy construction run in the
-same process (sector-or-ring test, then every segment against every edge; signed distance to every edge),
-with whether the two agree.
+Compiled against numpy: the exposure test against predicted enemies (`seen_by_tracks`,
+`HeadingHypotheses.seen_chance`) and `Clearance` are numba kernels; the vectorized numpy they replaced is kept
+here as the baseline, run in the same process. Per call on the hiding tracker's own queries (its fan's
+rollout points at the tested times, on snapshots of evaluation episodes), with whether both give the same
+bits; then the hiding tracker and the default env loops with the numpy versions swapped in, alternating
+with the compiled ones, with whether both made the same number of steps (the same episodes).
 
 Visibility polygon: median time of one `visibility_polygon` call over random enemy poses, the per-polygon
 time of the batched `visibility_polygons`, and, as the baseline in the same process, the straightforward
@@ -33,16 +34,20 @@ difference between the two.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import math
 import statistics
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
+import actors.tracker as tracker_module
+import common.geometry as geometry
 from actors.env import HavenNavEnv
 from actors.policies._planning import Clearance
 from actors.policies.pf_fov import PotentialFieldPolicy
@@ -52,6 +57,7 @@ from common.config import EnvConfig, paper_env, with_world
 from common.world_presets import TIERS
 from common.geometry import (
     EnemyState,
+    HeadingHypotheses,
     cast_rays,
     segments_blocked,
     visibility_polygon,
@@ -62,6 +68,8 @@ from common.geometry import (
 ACTOR_GOAL = 2_000
 """Low-level steps/s per core a training actor must keep in the default pipeline (30 minutes of data)."""
 POLYGON_GOAL_MS = 0.3
+CALLS = 10
+"""Calls timed together per snapshot in the compiled-against-numpy comparison (one is near the clock's noise)."""
 
 
 def best_rate(loop: Callable[[], int], repeats: int) -> tuple[float, float]:
@@ -158,62 +166,145 @@ def timed(fn: Callable[[], object]) -> tuple[object, float, float]:
     return out, time.perf_counter() - w0, time.process_time() - c0
 
 
-def numpy_seen_chance(hypotheses, points: np.ndarray, enemies: EnemyState, velocity: np.ndarray, edges) -> np.ndarray:
-    """`HeadingHypotheses.seen_chance` as vectorized numpy: every track's sector-or-ring test at once, then
-    the pairs in view against every edge."""
-    drift, walk = hypotheses.drift, hypotheses.walk  # (T, J), (T, J, 2)
-    T, J, M = len(drift), drift.shape[1], enemies.count
-    heading = enemies.heading[None, :, None] + drift[:, None, :]  # (T, M, J)
-    ux, uy = (velocity * hypotheses.dt).T[:, None, :, None]
-    wx, wy = walk[:, None, :, 0], walk[:, None, :, 1]
-    tracks = enemies.pos[None, :, None] + np.stack([ux * wx - uy * wy, uy * wx + ux * wy], axis=-1)  # (T, M, J, 2)
-    rel = points[:, :, None, None] - tracks[None]  # (K, T, M, J, 2)
-    dist = np.hypot(rel[..., 0], rel[..., 1])
-    along = rel[..., 0] * np.cos(heading) + rel[..., 1] * np.sin(heading)
-    cos_half = np.cos(np.asarray(enemies.aperture, dtype=float) / 2)[None, None, :, None]
-    in_view = ((dist <= enemies.fov_range) & (along >= dist * cos_half)) | (dist <= enemies.ring_range)
-    k, t, m, j = np.nonzero(in_view)
-    seen = np.zeros_like(in_view)
-    seen[k, t, m, j] = ~segments_blocked(tracks[t, m, j], points[k, t], edges)
+def numpy_seen_by_tracks(points, tracks, headings, apertures, enemies: EnemyState, occluders) -> np.ndarray:
+    """`common.geometry.seen_by_tracks` as the vectorized numpy it was before it was compiled: the tracks out
+    of range of every point dropped, the sector-or-ring test of all (point, track) pairs at once, then the
+    pairs in view against every edge."""
+    points = np.asarray(points, dtype=float)
+    K, T = points.shape[:2]
+    M = tracks.shape[1]
+    seen = np.zeros((K, T, M), dtype=bool)
+    if M == 0 or K * T == 0:
+        return seen
+    flat = points.reshape(-1, 2)
+    centre = flat.sum(axis=0) / len(flat)
+    spread = np.sqrt(((flat - centre) ** 2).sum(axis=1).max())
+    offset = tracks - centre
+    gap = np.sqrt((offset * offset).sum(axis=2)).min(axis=0) - spread
+    near = np.flatnonzero(gap <= max(enemies.fov_range, enemies.ring_range))
+    if len(near) == 0:
+        return seen
+    epos, heading = tracks[:, near], headings[:, near]
+    aperture = apertures[near] if len(apertures) == M else apertures
+    rx = points[:, :, None, 0] - epos[None, :, :, 0]
+    ry = points[:, :, None, 1] - epos[None, :, :, 1]
+    dist = np.hypot(rx, ry)
+    along = rx * np.cos(heading) + ry * np.sin(heading)
+    in_sector = (dist <= enemies.fov_range) & (along >= dist * np.cos(aperture / 2))
+    ki, ti, mi = np.nonzero(in_sector | (dist <= enemies.ring_range))
+    blocked = segments_blocked(epos[ti, mi], points[ki, ti], occluders)
+    seen[ki[~blocked], ti[~blocked], near[mi[~blocked]]] = True
+    return seen
+
+
+def numpy_seen_chance(self: HeadingHypotheses, points, enemies: EnemyState, enemy_velocity, occluders) -> np.ndarray:
+    """`HeadingHypotheses.seen_chance` on `numpy_seen_by_tracks`, as before it was compiled."""
+    M, J, T = enemies.count, self.drift.shape[1], len(self.drift)
+    headings = enemies.heading[None, :, None] + self.drift[:, None, :]
+    ux, uy = (enemy_velocity * self.dt).T[:, None, :, None]
+    wx, wy = self.walk[:, None, :, 0], self.walk[:, None, :, 1]
+    tracks = enemies.pos[None, :, None] + np.stack([ux * wx - uy * wy, uy * wx + ux * wy], axis=-1)
+    seen = numpy_seen_by_tracks(
+        points, tracks.reshape(T, M * J, 2), headings.reshape(T, M * J),
+        np.repeat(enemies.aperture, J if len(enemies.aperture) == M else 1), enemies, occluders,
+    ).reshape(*points.shape[:2], M, J)  # fmt: skip
     return 1.0 - np.prod(1.0 - seen.sum(axis=3) / J, axis=2)
 
 
-def bench_kernels(cfg: EnvConfig, count: int) -> None:
-    """The compiled exposure test and clearance against numpy, on the hiding tracker's own queries."""
+class NumpyClearance(Clearance):
+    """`Clearance` as the vectorized numpy it was before it was compiled."""
+
+    def __init__(self, obstacles, bounds):
+        super().__init__(obstacles, bounds)
+        self._owner = np.repeat(np.arange(len(self._starts) - 1), np.diff(self._starts))
+
+    def __call__(self, points, centre=None, reach=math.inf):
+        points = np.asarray(points, dtype=float)
+        pts = points.reshape(-1, 2)
+        out = self.walls(pts)
+        if len(self._centre):
+            near = np.ones(len(self._centre), dtype=bool)
+            if centre is not None and math.isfinite(reach):
+                near = np.hypot(*(self._centre - np.asarray(centre, dtype=float)).T) - self._radius <= reach
+            if near.any():
+                out = np.minimum(out, self._obstacle_distance(pts, np.flatnonzero(near[self._owner])))
+        return out.reshape(points.shape[:-1])
+
+    def _obstacle_distance(self, pts, edges):
+        ax, ay, ex, ey = self._ax[edges], self._ay[edges], self._ex[edges], self._ey[edges]
+        rx, ry = pts[:, 0:1] - ax, pts[:, 1:2] - ay
+        t = np.clip((rx * ex + ry * ey) / self._ee[edges], 0.0, 1.0)
+        dist = np.hypot(rx - t * ex, ry - t * ey).min(axis=1)
+        left = ex * ry - ey * rx >= 0
+        owner = self._owner[edges]
+        starts = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
+        inside = np.logical_and.reduceat(left, starts, axis=1).any(axis=1)
+        return np.where(inside, -dist, dist)
+
+
+@contextlib.contextmanager
+def numpy_versions() -> Iterator[None]:
+    """The numpy versions in place of the compiled ones, wherever the tracker, the features and the
+    planners look them up."""
+    saved = geometry.seen_by_tracks, HeadingHypotheses.seen_chance, tracker_module.Clearance
+    geometry.seen_by_tracks, HeadingHypotheses.seen_chance, tracker_module.Clearance = (
+        numpy_seen_by_tracks, numpy_seen_chance, NumpyClearance
+    )  # fmt: skip
+    try:
+        yield
+    finally:
+        geometry.seen_by_tracks, HeadingHypotheses.seen_chance, tracker_module.Clearance = saved
+
+
+def bench_compiled(cfg: EnvConfig, episodes: int, repeats: int, count: int) -> None:
+    """The compiled exposure test and clearance against the numpy they replaced, in this process: per call on
+    the hiding tracker's own queries (with whether the results are the same bits), then whole loops."""
     tracker = HidingTracker(cfg.hiding)
-    times: dict[str, list[float]] = {
-        key: [] for key in ("seen compiled", "seen numpy", "clearance compiled", "clearance numpy")
-    }
-    agree, worst = True, 0.0
-    for world, enemies in poses(cfg, count):
+    times: dict[str, list[float]] = {key: [] for key in ("seen", "seen numpy", "clearance", "clearance numpy")}
+    same = True
+    for i, (world, enemies) in enumerate(poses(cfg, count)):
         tracker.bind(cfg.world, world.obstacles)
+        numpy_clearance = NumpyClearance(world.obstacles, cfg.world.bounds)
         # The fan's rollout points from a standstill at a random point: what one planning step tests.
-        rng = np.random.default_rng(len(times["seen numpy"]))
-        start = rng.uniform(-4.0, 14.0, 2)
-        v = tracker.fan[:, None, :] * (1 - tracker.lag)
-        points = start + tracker.dt * np.cumsum(v, axis=1)
+        start = np.random.default_rng(i).uniform(-4.0, 14.0, 2)
+        points = start + tracker.dt * np.cumsum(tracker.fan[:, None, :] * (1 - tracker.lag), axis=1)
         tested, near = points[:, tracker.exposure_index], points[:, : tracker.contact_steps]
         hyp, vel, edges = tracker.hypotheses, world.enemy_velocity, world.obstacle_edges
-        fast, _, c_fast = timed(lambda: hyp.seen_chance(tested, enemies, vel, edges))
-        ref, _, c_ref = timed(lambda: numpy_seen_chance(hyp, tested, enemies, vel, edges))
-        agree &= bool(np.array_equal(fast, ref))
-        gap, _, g_fast = timed(lambda: tracker.clearance(near))
-        flat = near.reshape(-1, 2)
-        full, _, g_ref = timed(lambda: np.minimum(world.obstacles.signed_distance(flat), tracker.clearance.walls(flat)))
-        worst = max(worst, float(np.abs(gap.ravel() - full).max()))
-        for key, value in zip(times, (c_fast, c_ref, g_fast, g_ref), strict=True):
-            times[key].append(value)
+        results = []
+        for key, call in (
+            ("seen", lambda: hyp.seen_chance(tested, enemies, vel, edges)),
+            ("seen numpy", lambda: numpy_seen_chance(hyp, tested, enemies, vel, edges)),
+            ("clearance", lambda: tracker.clearance(near, start, tracker.reach)),
+            ("clearance numpy", lambda: numpy_clearance(near, start, tracker.reach)),
+        ):
+            out, _, cpu = timed(lambda: [call() for _ in range(CALLS)][-1])
+            times[key].append(cpu / CALLS)
+            results.append(out)
+        same &= np.array_equal(results[0], results[1]) and np.array_equal(results[2], results[3])
     med = {k: statistics.median(v) * 1e6 for k, v in times.items()}
-    print(f"hiding tracker's kernels, median us CPU per planning step ({count} snapshots, a fan of {len(tracker.fan)}):")
-    print(
-        f"  exposure (heading hypotheses)  compiled {med['seen compiled']:7.1f} | numpy {med['seen numpy']:7.1f}   "
-        f"{med['seen numpy'] / med['seen compiled']:.1f}x, bit for bit: {'yes' if agree else 'NO'}"
-    )
-    print(
-        f"  clearance                      compiled {med['clearance compiled']:7.1f} | "
-        f"numpy {med['clearance numpy']:7.1f}   "
-        f"{med['clearance numpy'] / med['clearance compiled']:.1f}x, largest difference {worst:.1e} m"
-    )
+    print(f"compiled against numpy, in this process ({count} snapshots, a fan of {len(tracker.fan)}):")
+    print("  median us CPU per call, compiled | numpy:")
+    for name, key in (("exposure (heading hypotheses)", "seen"), ("clearance", "clearance")):
+        ratio = med[key + " numpy"] / med[key]
+        print(f"  {name:30s} {med[key]:7.1f} | {med[key + ' numpy']:7.1f}   {ratio:.1f}x")
+    print(f"  same results, bit for bit: {'yes' if same else 'NO'}")
+    loops: dict[str, Callable[[], int]] = {
+        "hiding tracker": lambda: hiding(cfg, episodes),
+        "env default (uniform)": lambda: env_loop(cfg, episodes, True)[0],
+        "env default (goal)": lambda: env_loop(cfg, episodes, False)[0],
+    }
+    print("  low-level steps/s (CPU time), compiled | numpy, runs alternating:")
+    for name, loop in loops.items():
+        rates: dict[bool, float] = {False: 0.0, True: 0.0}
+        steps: dict[bool, int] = {}
+        for _ in range(repeats):
+            for with_numpy in (False, True):
+                with numpy_versions() if with_numpy else contextlib.nullcontext():
+                    c0 = time.process_time()
+                    steps[with_numpy] = loop()
+                    rates[with_numpy] = max(rates[with_numpy], steps[with_numpy] / max(time.process_time() - c0, 1e-9))
+        agree = "same steps" if steps[False] == steps[True] else "DIFFERENT steps"
+        print(f"  {name:30s} {rates[False]:7.0f} | {rates[True]:7.0f}   {rates[False] / rates[True]:.2f}x ({agree})")
 
 
 def bench_polygons(cfg: EnvConfig, count: int) -> None:
@@ -293,7 +384,7 @@ def main(argv: list[str] | None = None) -> int:
             if pipeline == "default" and uniform:
                 verdict = "met" if cpu >= ACTOR_GOAL else "NOT met"
                 print(f"  a training actor's budget, >= {ACTOR_GOAL} steps/s per core in the default pipeline: {verdict}")
-    bench_kernels(cfg, args.polygons)
+    bench_compiled(cfg, args.episodes, args.repeats, args.polygons)
     bench_polygons(cfg, args.polygons)
     if args.tiers:
         bench_tiers(args.episodes, args.repeats)
