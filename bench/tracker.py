@@ -35,6 +35,10 @@ VARIANTS: dict[str, dict] = {
     "hypotheses-x3": {"w_exposure": 36.0},
     "hypotheses-5": {"heading_spread": (-1.5, -0.75, 0.0, 0.75, 1.5), "w_exposure": 12.0},
     "horizon-6s": {"exposure_times": (0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0), "w_exposure": 12.0},
+    # What the compiled exposure test makes affordable: more planning per step.
+    "replan-every-step": {"replan_steps": 1},
+    "half-speeds": {"half_speed": True},
+    "fan-24": {"directions": 24},
 }
 """Name -> the TrackerConfig fields it changes from today's default ('shipped')."""
 

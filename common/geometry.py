@@ -198,10 +198,9 @@ class HeadingHypotheses:
         headings = np.asarray(enemies.heading, dtype=float)[None, :, None] + self.drift[:, None, :]  # (T, M, J)
         return _hypotheses_seen_chance(
             np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(enemies.pos, dtype=float),
-            np.asarray(enemy_velocity, dtype=float).reshape(-1, 2) * self.dt, self.walk, np.cos(headings),
-            np.sin(headings),
-            _cos_half(enemies.aperture, enemies.count), float(enemies.fov_range), float(enemies.ring_range),
-            _edge_array(occluders),
+            np.asarray(enemy_velocity, dtype=float).reshape(-1, 2) * self.dt, self.walk,
+            np.cos(headings), np.sin(headings), _cos_half(enemies.aperture, enemies.count),
+            float(enemies.fov_range), float(enemies.ring_range), _edge_array(occluders),
         )  # fmt: skip
 
 
