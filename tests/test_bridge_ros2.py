@@ -222,7 +222,10 @@ def test_bad_input_over_dds_is_dropped_and_counted_and_never_drives(ros_node, mo
     twists = TwistLog(robot)
     pubs = {name: robot.create_publisher(kind, topic, qos("best-effort", 5)) for name, kind, topic in
             (("cloud", PointCloud2, "points"), ("odom", Odometry, "odom"), ("enemies", PoseArray, "enemies"))}  # fmt: skip
-    wait_until(lambda: all(p.get_subscription_count() for p in pubs.values()) and robot.count_publishers("/cmd_vel"), "discovery")
+    # Both ends of cmd_vel matched: a volatile writer drops what it publishes before it sees the reader, and
+    # the robot seeing the writer first does not mean the writer sees the robot.
+    wait_until(lambda: all(p.get_subscription_count() for p in pubs.values()) and robot.count_publishers("/cmd_vel")
+               and bridge._cmd.get_subscription_count(), "discovery")  # fmt: skip
 
     def deliver(name: str, msg) -> None:
         """Publish until the bridge's inbox has it (best effort may lose one), then run one control period."""
