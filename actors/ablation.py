@@ -64,6 +64,7 @@ ROWS: tuple[tuple[str, str, Callable[[EnvConfig], EnvConfig], str], ...] = (
     ("default-pf", "default, with the potential field", lambda e: dataclasses.replace(e, tracker="pf"), ""),
     ("default-H20", "default, with H = 20", lambda e: _candidates(e, decision_steps=20), ""),
     ("default+cover", "default, with the cover candidates (C = 15)", lambda e: _candidates(e, **COVER), "haven"),
+    ("default+wait", "default, with a wait candidate (for H steps the tracker holds where the agent is, moving only to leave a cone)", lambda e: _candidates(e, wait=True), "haven"),
     ("default+drift-features", "default, with path_seen and stay_seen predicted along the tracker's heading hypotheses (feature_heading_spread -1 0 1)", lambda e: _candidates(e, feature_heading_spread=(-1.0, 0.0, 1.0)), "haven"),
     ("default-cv", "default, the hiding tracker at constant velocity (no heading hypotheses, exposure weight 12: the previous default)", constant_velocity, "haven"),
     ("default-cv-H20", "default-cv, with H = 20", lambda e: _candidates(constant_velocity(e), decision_steps=20), ""),

@@ -22,7 +22,7 @@ from actors.controller import PotentialFieldController
 from actors.smdp import Hold, SMDPEnv, smdp_step
 from actors.tracker import HidingTracker
 from actors.world import StepResult, World
-from common.candidates import Candidates, make_candidates, subgoal_reached
+from common.candidates import Candidates, make_candidates, subgoal_reached, tracking_target
 from common.config import TRACKERS, EnvConfig
 from common.features import History, candidate_features, feature_hypotheses, feature_names
 
@@ -170,7 +170,12 @@ class HavenNavEnv(SMDPEnv):
             return r_progress, r_goal_progress, r_subgoal, reached_sub
 
         limit = cc.decision_steps if steps is None else steps
-        return smdp_step(world, rc, lambda: self.track(world, controller, aim, cover, tracker), shaping, limit)
+        chosen = int(cands.ids[action])
+
+        def command() -> np.ndarray:
+            return self.track(world, controller, tracking_target(chosen, aim, world.position), cover, tracker)
+
+        return smdp_step(world, rc, command, shaping, limit)
 
     def track(
         self,

@@ -4,7 +4,8 @@ Each low-level step it scores a fixed fan of velocity targets (`directions` head
 same at half speed, and a stop) by rolling each out to the last of `exposure_times` through a first-order model of
 the shared integrator, and commands the cheapest. The cost of a rollout:
 
-- progress: how much closer to the subgoal its end point is, over what full speed straight at it would gain;
+- progress: how much closer to the subgoal its end point is, over what full speed straight at it would gain
+  (for a target where the agent stands, a wait, the distance it moves over the full reach);
 - exposure: its points that enemies, moved on at their current velocity, would see (sector or ring, line
   of sight through the obstacles), nearer points weighing more; this is what makes it hide: it waits or
   side-steps where the potential field would walk on into a cone;
@@ -129,7 +130,10 @@ class HidingTracker:
         points = start + self.dt * np.cumsum(v, axis=1)
         end = points[:, -1] - target
         gain = d0 - np.hypot(end[:, 0], end[:, 1])
-        progress = 1.0 - gain / max(min(d0, self.v_max * self.times[-1]), 1e-3)
+        reach = self.v_max * self.times[-1]
+        # A target where the agent stands (waiting, common.candidates.tracking_target) must not pin it there:
+        # moving then costs its distance over the full reach, so the agent stays put unless a cone comes.
+        progress = 1.0 - gain / (reach if d0 == 0.0 else max(min(d0, reach), 1e-3))
         ix = self.exposure_index
         seen = self.seen_chance(points[:, ix], enemies, enemy_velocity) @ self.time_weights
         gap = self.clearance(points[:, : self.contact_steps], position, self.reach) - self.radius

@@ -6,6 +6,8 @@ Reads DIR/episodes-<method>.csv (written by `python -m actors eval --out DIR ...
 METHOD, its mean `metric` minus BASE's on the same (map, episode) units, with a 95 % map-bootstrap
 interval (2,000 resamples, seed 0; the statistics of the evaluation's "Regret to the oracle"). Methods that
 share episodes differ far less than their own intervals suggest: this is what tells two close rows apart.
+BASE or METHOD may be OTHER_DIR:METHOD, the method's episodes in another evaluation directory (the same
+method in two rows of the ablation, say).
 """
 
 from __future__ import annotations
@@ -24,11 +26,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--metric", default="exposure")
     args = parser.parse_args(argv)
     rows = {}
-    for method in [args.base, *args.methods]:
-        path = args.dir / f"episodes-{method}.csv"
+    for name in [args.base, *args.methods]:
+        where, _, method = name.rpartition(":")
+        path = (Path(where) if where else args.dir) / f"episodes-{method}.csv"
         if not path.exists():
             parser.error(f"{path} does not exist")
-        rows[method] = load_rows(path, method).rows
+        rows[name] = load_rows(path, method).rows
     print(f"{args.metric}: METHOD minus {args.base} on the units both ran, 95 % map-bootstrap interval")
     for method in args.methods:
         d = paired_difference(rows[method], rows[args.base], 2000, 0, metric=args.metric)

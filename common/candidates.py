@@ -1,11 +1,12 @@
 """Candidate subgoals and their masks: the paper's generator and the default's cover generator (SPEC sections 2
-and 7), and the one rule for when a subgoal counts as reached.
+and 7), and the rules for where the tracker drives and when a subgoal counts as reached.
 
 Pure functions of what the robot knows (its pose, the goal, obstacle polygons, enemy states), shared by the
 2D env and the 3D bridge so both offer the DTQN the same choices.
 
 - `paper` (`obstacle_candidates`): obstacle centroids plus the goal, nearest first, with SPEC section 2's
   masks; the agent drives to each obstacle's approach point and a decision ends when the subgoal is reached.
+  With `wait`, also a wait candidate: for H steps the agent holds where it is, moving only to leave a cone.
 - `cover` (`cover_candidates`): the goal; for each of the nearest obstacles, the point around it (pushed out
   by the disc and a margin) that current and predicted enemies see least, on the shortest detour; and a ring
   of free-space points around the agent. Masked: a point in the current FoV union (the paper's p not in
@@ -25,7 +26,7 @@ from common.geometry import EnemyState, Obstacles, points_in, predicted_seen, se
 
 GENERATORS = ("cover", "paper")
 #: Identities of candidates across decisions (slots are re-sorted at every decision, identities are not).
-GOAL_ID, OBSTACLE_ID, RING_ID = 0, 1, 1000
+GOAL_ID, OBSTACLE_ID, WAIT_ID, RING_ID = 0, 1, 999, 1000
 
 
 @dataclass(frozen=True)
@@ -44,7 +45,7 @@ class Candidates:
     """(C,) index of the obstacle behind each slot (the one to take cover at), -1 for other slots."""
     ids: np.ndarray
     """(C,) identity of each slot's candidate, stable across decisions: GOAL_ID, OBSTACLE_ID + obstacle
-    index, RING_ID + ring direction; -1 for padding. The hysteresis bonus follows identities."""
+    index, WAIT_ID, RING_ID + ring direction; -1 for padding. The hysteresis bonus follows identities."""
 
     @property
     def count(self) -> int:
@@ -74,14 +75,22 @@ def subgoal_reached(cfg: CandidateConfig, cands: Candidates, slot: int, position
     """Whether the subgoal in `slot` is reached at `position`: the one rule of the env and the bridge.
 
     paper: within `subgoal_reached` of an obstacle's centroid or `approach_reached` of its approach point (the
-    goal is never a subgoal to reach: reaching it ends the episode). cover: never; decisions last H steps.
+    goal is never a subgoal to reach: reaching it ends the episode; waiting lasts H steps). cover: never;
+    decisions last H steps.
     """
-    if cfg.generator != "paper" or slot == 0:
+    if cfg.generator != "paper" or slot == 0 or cands.ids[slot] == WAIT_ID:
         return False
     x, y = position
     cx, cy = cands.points[slot].tolist()
     ax, ay = cands.approach[slot].tolist()
     return math.hypot(x - cx, y - cy) <= cfg.subgoal_reached or math.hypot(x - ax, y - ay) <= cfg.approach_reached
+
+
+def tracking_target(candidate_id: int, approach: np.ndarray, position: np.ndarray) -> np.ndarray:
+    """Where the low-level tracker drives this step, the one rule of the env and the bridge: the candidate's
+    approach point, or for the wait candidate wherever the agent is now (the hiding tracker then holds still
+    unless a cone comes)."""
+    return np.asarray(position, dtype=float) if candidate_id == WAIT_ID else approach
 
 
 def make_candidates(
@@ -117,7 +126,8 @@ def obstacle_candidates(
     cfg: CandidateConfig,
     agent_radius: float,
 ) -> Candidates:
-    """The paper's candidates and their validity mask by SPEC section 2's rules.
+    """The paper's candidates and their validity mask by SPEC section 2's rules, with `cfg.wait` a wait
+    candidate in slot 1 (the agent's position, masked when it lies in `visible_region`).
 
     Masked: an obstacle candidate closer than `min_distance` to the agent, one farther from the agent than
     the goal is, a near-duplicate of an earlier valid candidate, one whose approach point lies in the union
@@ -139,24 +149,32 @@ def obstacle_candidates(
     mask[0] = True
     ids[0] = GOAL_ID
     d_goal = float(np.hypot(*(goal - agent_pos)))
+    first = 1
+    if cfg.wait:
+        if C < 2:
+            raise ValueError(f"max_candidates ({C}) must leave room for the goal and the wait candidate")
+        points[1] = approach[1] = agent_pos
+        ids[1] = WAIT_ID
+        mask[1] = not points_in(visible_region, np.asarray(agent_pos, dtype=float)[None])[0]
+        first = 2
     if len(obstacles):
         d_cent = np.hypot(*(obstacle_centroids - agent_pos).T)
-        order = np.argsort(d_cent, kind="stable")[: C - 1]
+        order = np.argsort(d_cent, kind="stable")[: C - first]
         nearest, dist = obstacles.nearest(agent_pos)
         nearest, dist = nearest[0, order], dist[0, order]
         out = agent_pos - nearest
         out /= np.maximum(np.hypot(*out.T), 1e-9)[:, None]
-        n = len(order)
-        points[1 : n + 1] = obstacle_centroids[order]
-        approach[1 : n + 1] = nearest + out * (agent_radius + cfg.approach_margin)
-        owner[1 : n + 1] = order
-        ids[1 : n + 1] = OBSTACLE_ID + order
+        slots = slice(first, first + len(order))
+        points[slots] = obstacle_centroids[order]
+        approach[slots] = nearest + out * (agent_radius + cfg.approach_margin)
+        owner[slots] = order
+        ids[slots] = OBSTACLE_ID + order
         d = d_cent[order]
-        d_approach = np.hypot(*(approach[1 : n + 1] - agent_pos).T)
+        d_approach = np.hypot(*(approach[slots] - agent_pos).T)
         valid = (d >= cfg.min_distance) & (d <= d_goal)
         valid &= (d > cfg.subgoal_reached) & (d_approach > cfg.approach_reached)
-        valid &= ~points_in(visible_region, approach[1 : n + 1])
-        _mask_duplicates(mask, points, valid, 1, cfg.duplicate_distance)
+        valid &= ~points_in(visible_region, approach[slots])
+        _mask_duplicates(mask, points, valid, first, cfg.duplicate_distance)
     return Candidates(points, approach, mask, owner, ids)
 
 

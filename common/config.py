@@ -98,6 +98,10 @@ class CandidateConfig:
     chance of being seen). () = enemies moved on at constant velocity (each the share of times seen): the
     default, and what checkpoints recorded before this option were trained with; -1 0 1 is measured in
     docs/method.md."""
+    wait: bool = False
+    """paper: also offer 'wait' in slot 1 (the agent's position; masked while the agent is in the FoV union):
+    for H steps the tracker holds wherever the agent is, moving only to leave a cone. Measured in
+    docs/method.md, not the default."""
     max_candidates: int = 9
     """C: candidates per decision, padded with a validity mask (the paper's 9; 15 suits 'cover')."""
     history: int = 3
@@ -383,7 +387,9 @@ TRACKERS = ("hiding", "pf")
 def paper_env(env: EnvConfig) -> EnvConfig:
     """SPEC sections 2-3 exactly as written, on `env`'s world (SPEC section 7's `paper` configuration):
     obstacle centroids + goal (C = 9), the 16-D schema, the paper's reward, H = 20, the potential field."""
-    candidates = dataclasses.replace(env.candidates, generator="paper", features="paper", max_candidates=9, decision_steps=20)
+    candidates = dataclasses.replace(
+        env.candidates, generator="paper", features="paper", wait=False, max_candidates=9, decision_steps=20
+    )
     reward = dataclasses.replace(env.reward, shaping="paper")
     return dataclasses.replace(env, candidates=candidates, reward=reward, tracker="pf")
 

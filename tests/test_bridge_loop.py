@@ -35,6 +35,7 @@ from actors.bridge.sim_robot import (
     sim_for_bridge,
 )
 from actors.world import WorldMap, generate_map
+from common.candidates import WAIT_ID
 from common.checkpoint import CheckpointError, save_checkpoint
 from common.config import EnvConfig, ModelConfig, WorldConfig, ZenohConfig
 from common.geometry import EnemyState
@@ -439,6 +440,33 @@ def test_planner_holds_still_without_goal_during_warmup_and_at_the_goal() -> Non
     assert command.state == "track" and command.v > 0 and planner.decision_count == 1
     assert len(planner.obstacles) == 1
     assert planner.act(ros_msgs.OdometryPose(13.5, 13.5, 0.0, 0.0, 0.0)).state == "arrived"
+
+
+class WaitSelector:
+    """Waits whenever it may (slot 1, the wait candidate), else heads for the goal."""
+
+    def reset(self) -> None:
+        pass
+
+    def select(self, obs, info) -> int:
+        return 1 if obs["obs_mask"][1] else 0
+
+
+def test_the_wait_candidate_holds_the_robot_where_it_stands() -> None:
+    base = goal_bridge()
+    cfg = dataclasses.replace(base, candidates=dataclasses.replace(base.candidates, wait=True))
+    planner = BridgePlanner(cfg, WaitSelector())
+    pose = ros_msgs.OdometryPose(-4.0, -4.0, 0.0, 0.0, 0.0)
+    wall = [(np.array([[0.0, -6.0], [0.5, -6.0], [0.5, -2.0], [0.0, -2.0]]), 0.0, 1.0)]
+    cloud = sample_prism_cloud(wall, (pose.x, pose.y, pose.yaw), 3000, np.random.default_rng(0))
+    for _ in range(cfg.t_pers):
+        planner.act(pose)
+        planner.perceive(cloud, (pose.x, pose.y, pose.yaw))
+    command = planner.act(pose)
+    assert planner.decision.candidate_id == WAIT_ID and command.state == "track"
+    assert (command.v, command.omega) == (0.0, 0.0), "nobody about: it holds still"
+    elsewhere = ros_msgs.OdometryPose(-3.0, -4.0, 0.0, 0.0, 0.0)
+    assert planner.act(elsewhere).v == 0.0, "it waits where it is now, not where the decision began"
 
 
 def test_enemy_bodies_are_not_obstacles() -> None:

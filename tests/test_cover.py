@@ -9,12 +9,15 @@ import math
 
 import numpy as np
 import pytest
+import shapely
 
 from actors.env import HavenNavEnv
 from actors.policies.oracle import OraclePolicy
 from actors.tracker import HidingTracker
 from actors.world import World
-from common.candidates import GOAL_ID, OBSTACLE_ID, RING_ID, Candidates, cover_candidates, subgoal_reached
+from common.candidates import (
+    GOAL_ID, WAIT_ID, OBSTACLE_ID, RING_ID, Candidates, cover_candidates, obstacle_candidates, subgoal_reached, tracking_target,
+)  # fmt: skip
 from common.config import ConfigError, EnvConfig, TrackerConfig, WorldConfig, method_env, paper_env
 from common.features import EXPOSURE_FEATURE_NAMES, FEATURE_TIMES, candidate_features, exposure_features, feature_hypotheses
 from common.geometry import EnemyState, Obstacles
@@ -91,6 +94,28 @@ def test_decisions_of_the_cover_generator_never_end_on_reach_but_the_papers_do()
         assert not subgoal_reached(CFG, c, slot, tuple(c.approach[slot]))
     paper = paper_env(EnvConfig()).candidates
     assert subgoal_reached(paper, c, 1, tuple(c.approach[1])) and not subgoal_reached(paper, c, 0, (14.0, 14.0))
+
+
+def test_the_wait_candidate_is_the_agents_own_position_masked_in_view_and_lasts_h_steps():
+    paper = dataclasses.replace(EnvConfig().candidates, wait=True)
+    polys = [square(float(x), 4.0, 0.6) for x in range(-3, 13, 2)]  # 8 obstacles for 7 slots
+    agent, goal = np.array([0.0, 0.0]), np.array([14.0, 14.0])
+
+    def offer(visible, cfg=paper):
+        centres = np.array([p.mean(axis=0) for p in polys])
+        return obstacle_candidates(agent, goal, Obstacles(polys), centres, visible, cfg, RADIUS)
+
+    hidden = offer([shapely.Polygon(square(10.0, 10.0, 1.0))])
+    assert hidden.ids[1] == WAIT_ID and hidden.mask[1]
+    np.testing.assert_array_equal(hidden.points[1], agent)
+    np.testing.assert_array_equal(hidden.approach[1], agent)
+    assert not subgoal_reached(paper, hidden, 1, tuple(agent)), "waiting is never 'reached': it lasts H steps"
+    assert hidden.count == 9 and int(((hidden.ids >= OBSTACLE_ID) & (hidden.ids < WAIT_ID)).sum()) == 7
+    seen = offer([shapely.Polygon(square(0.0, 0.0, 1.0))])
+    assert not seen.mask[1], "no waiting where an enemy sees the agent now"
+    assert WAIT_ID not in offer([], EnvConfig().candidates).ids and paper_env(EnvConfig()).candidates.wait is False
+    with pytest.raises(ValueError, match="wait"):
+        offer([], dataclasses.replace(paper, max_candidates=1))
 
 
 def test_slot_of_follows_identity_through_a_re_sort():
@@ -184,6 +209,23 @@ def test_hiding_tracker_waits_for_a_cone_to_pass_instead_of_walking_into_it():
     free = tracker.plan(pos, vel, target, EnemyState(np.zeros((0, 2)), np.zeros(0), np.zeros(0), 5.0, 1.5), np.zeros((0, 2)))
     assert free[1] > 0.9, "with nobody around it heads straight for the target"
     assert chosen[1] < 0.5, "with the cone ahead it does not walk on into it"
+
+
+def test_waiting_where_it_stands_the_tracker_stays_unless_a_cone_comes():
+    # The wait candidate's target is wherever the agent stands. With nobody around it stays; an enemy walking
+    # east at y = 2.5, looking south, will sweep over it: it leaves the cone's way. A subgoal a micron away is
+    # a subgoal like any other, whose progress counts over the distance left: pinned to it, the agent stands.
+    cfg = WorldConfig(n_obstacles=(0, 0), n_enemies=(0, 0))
+    nobody = EnemyState(np.zeros((0, 2)), np.zeros(0), np.zeros(0), 5.0, 1.5), np.zeros((0, 2))
+    here = np.array([0.0, 0.0])
+    coming = enemy(-1.8, 2.5, -math.pi / 2, 0.3, 0.0)
+    tracker = HidingTracker()
+    tracker.bind(cfg, Obstacles([]))
+    np.testing.assert_array_equal(tracker.plan(here, np.zeros(2), here, *nobody), np.zeros(2))
+    assert np.hypot(*tracker.plan(here, np.zeros(2), here, *coming)) > 0.5, "it leaves the cone's way"
+    assert np.hypot(*tracker.plan(here, np.zeros(2), here + [1e-6, 0.0], *coming)) < 1e-3
+    np.testing.assert_array_equal(tracking_target(WAIT_ID, np.array([5.0, 5.0]), here), here)
+    np.testing.assert_array_equal(tracking_target(OBSTACLE_ID, np.array([5.0, 5.0]), here), [5.0, 5.0])
 
 
 def test_hiding_tracker_holds_its_plan_for_replan_steps_and_replans_for_a_new_target():

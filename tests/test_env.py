@@ -192,6 +192,25 @@ def test_subgoal_reached_ends_the_decision():
     assert math.dist(before, target) > cc.subgoal_reached and math.dist(before, approach) > cc.approach_reached
 
 
+def test_waiting_lasts_h_steps_and_stays_near_where_it_began():
+    base = EnvConfig()
+    env = HavenNavEnv(dataclasses.replace(base, candidates=dataclasses.replace(base.candidates, wait=True)))
+    waited = 0
+    for map_seed in range(3):
+        obs, info = env.reset(options={"map_seed": map_seed, "episode_seed": 0})
+        assert obs["obs"].shape == (9, 3, 21)
+        for _ in range(3):
+            if not info["action_mask"][1]:
+                break
+            start = env.world.position.copy()
+            _, _, terminated, truncated, info = env.step(1)
+            assert not (terminated or truncated) and info["tau"] == base.candidates.decision_steps
+            assert math.dist(start, env.world.position) < 2.0, "it waits near the point, dodging at most"
+            assert info["prev_action"] == 1, "the wait candidate keeps its slot and identity"
+            waited += 1
+    assert waited >= 3
+
+
 def test_goal_episode_metrics_at_the_end():
     env = HavenNavEnv()
     env.reset(options=OPTIONS)

@@ -30,7 +30,7 @@ from actors.bridge.polygen import PersistenceFilter, polygen
 from actors.controller import PotentialFieldController
 from actors.policies.goal import GoalPolicy
 from actors.tracker import HidingTracker
-from common.candidates import centroids, make_candidates, subgoal_reached
+from common.candidates import centroids, make_candidates, subgoal_reached, tracking_target
 from common.config import EnvConfig, WorldConfig
 from common.features import History, candidate_features, feature_hypotheses
 from common.geometry import EnemyState, Obstacles, box_edges, seen_by, visibility_polygons, visibility_union
@@ -212,14 +212,12 @@ class BridgePlanner:
         vel = np.array([pose.vx, pose.vy])
         if self._decision_due(pos):
             self._decide(pos, vel, state, seeing, report.velocity)
+        target = tracking_target(self.decision.candidate_id, self.decision.approach, pos)
         if self.tracker is not None:
-            force = self.tracker.steer(
-                self.pipeline.world, self.obstacles, self.periods, pos, vel, self.decision.approach, state, report.velocity
-            )
+            world = self.pipeline.world
+            force = self.tracker.steer(world, self.obstacles, self.periods, pos, vel, target, state, report.velocity)
         else:
-            force = self.controller.force(
-                pos, self.decision.approach, self.obstacles, state, report.velocity, seeing, self._cover()
-            )
+            force = self.controller.force(pos, target, self.obstacles, state, report.velocity, seeing, self._cover())
         self.periods += 1
         v, omega = force_to_twist(force, pose.yaw, cfg.period, cfg.v_max, cfg.omega_max, cfg.heading_scaling)
         self.periods_since_decision += 1
