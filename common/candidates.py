@@ -111,6 +111,8 @@ def make_candidates(
     if cfg.generator == "paper":
         return obstacle_candidates(agent_pos, goal, obstacles, obstacle_centroids, visible_region, cfg, agent_radius)
     if cfg.generator == "cover":
+        if cfg.wait:
+            raise ValueError("the wait candidate is an option of the paper generator, not of the cover generator")
         if enemies is None or enemy_velocity is None or bounds is None:
             raise ValueError("the cover generator needs enemies, enemy_velocity and bounds")
         return cover_candidates(agent_pos, goal, obstacles, enemies, enemy_velocity, bounds, cfg, agent_radius)

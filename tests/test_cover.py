@@ -16,7 +16,8 @@ from actors.policies.oracle import OraclePolicy
 from actors.tracker import HidingTracker
 from actors.world import World
 from common.candidates import (
-    GOAL_ID, WAIT_ID, OBSTACLE_ID, RING_ID, Candidates, cover_candidates, obstacle_candidates, subgoal_reached, tracking_target,
+    GOAL_ID, OBSTACLE_ID, RING_ID, WAIT_ID, Candidates, cover_candidates, make_candidates, obstacle_candidates, subgoal_reached,
+    tracking_target,
 )  # fmt: skip
 from common.config import ConfigError, EnvConfig, TrackerConfig, WorldConfig, method_env, paper_env
 from common.features import EXPOSURE_FEATURE_NAMES, FEATURE_TIMES, candidate_features, exposure_features, feature_hypotheses
@@ -116,6 +117,9 @@ def test_the_wait_candidate_is_the_agents_own_position_masked_in_view_and_lasts_
     assert WAIT_ID not in offer([], EnvConfig().candidates).ids and paper_env(EnvConfig()).candidates.wait is False
     with pytest.raises(ValueError, match="wait"):
         offer([], dataclasses.replace(paper, max_candidates=1))
+    e, v = enemy(10.0, 0.0, math.pi)
+    with pytest.raises(ValueError, match="paper generator"):
+        make_candidates(dataclasses.replace(CFG, wait=True), agent, goal, Obstacles(polys), np.zeros((8, 2)), None, RADIUS, e, v, BOUNDS)
 
 
 def test_slot_of_follows_identity_through_a_re_sort():

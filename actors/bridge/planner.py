@@ -10,7 +10,8 @@ the 2D DTQN weights ('dtqn') or always the goal ('goal') -> subgoal -> the 2D tr
 
 Decision rule as in ``actors.env.HavenNavEnv`` (the same ``common.candidates.subgoal_reached``): the high
 level re-decides after ``candidates.decision_steps`` control periods, or earlier when the paper's subgoal is
-reached; the tracker follows the subgoal every period in between. The command is zero until the
+reached; the tracker follows the subgoal every period in between (``common.candidates.tracking_target``:
+its approach point, or where the robot is now for the wait candidate). The command is zero until the
 persistence filter has seen ``t_pers`` clouds, and at the goal.
 """
 
