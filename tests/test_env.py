@@ -195,7 +195,7 @@ def test_subgoal_reached_ends_the_decision():
 def test_waiting_lasts_h_steps_and_stays_near_where_it_began():
     base = EnvConfig()
     env = HavenNavEnv(dataclasses.replace(base, candidates=dataclasses.replace(base.candidates, wait=True)))
-    waited = 0
+    waited = still = 0
     for map_seed in range(3):
         obs, info = env.reset(options={"map_seed": map_seed, "episode_seed": 0})
         assert obs["obs"].shape == (9, 3, 21)
@@ -205,10 +205,12 @@ def test_waiting_lasts_h_steps_and_stays_near_where_it_began():
             start = env.world.position.copy()
             _, _, terminated, truncated, info = env.step(1)
             assert not (terminated or truncated) and info["tau"] == base.candidates.decision_steps
-            assert math.dist(start, env.world.position) < 2.0, "it waits near the point, dodging at most"
+            moved = math.dist(start, env.world.position)
+            assert moved < 2.0, "it waits near the point, dodging at most"
             assert info["prev_action"] == 1, "the wait candidate keeps its slot and identity"
             waited += 1
-    assert waited >= 3
+            still += moved == 0.0
+    assert waited >= 3 and still >= waited // 2, "with no cone coming it does not move at all"
 
 
 def test_goal_episode_metrics_at_the_end():
