@@ -173,7 +173,7 @@ class HavenNavEnv(SMDPEnv):
         chosen = int(cands.ids[action])
 
         def command() -> np.ndarray:
-            return self.track(world, controller, tracking_target(chosen, aim, world.position), cover, tracker)
+            return self.track(world, controller, tracking_target(chosen, aim, world.xy), cover, tracker)
 
         return smdp_step(world, rc, command, shaping, limit)
 

@@ -39,9 +39,9 @@ def main() -> None:
     chosen: Counter[str] = Counter()
     valid: Counter[str] = Counter()
     above: defaultdict[str, list[float]] = defaultdict(list)
+    env = HavenNavEnv(cfg)
     for map_seed in range(*args.maps):
         for episode_seed in range(args.episodes):
-            env = HavenNavEnv(cfg)
             obs, _ = env.reset(options={"map_seed": map_seed, "episode_seed": episode_seed})
             oracle = OraclePolicy(lookahead=args.lookahead, w_time=args.w_time)
             oracle.attach(env)

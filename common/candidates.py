@@ -86,10 +86,11 @@ def subgoal_reached(cfg: CandidateConfig, cands: Candidates, slot: int, position
     return math.hypot(x - cx, y - cy) <= cfg.subgoal_reached or math.hypot(x - ax, y - ay) <= cfg.approach_reached
 
 
-def tracking_target(candidate_id: int, approach: np.ndarray, position: np.ndarray) -> np.ndarray:
+def tracking_target(candidate_id: int, approach: np.ndarray, position) -> np.ndarray:
     """Where the low-level tracker drives this step, the one rule of the env and the bridge: the candidate's
     approach point, or for the wait candidate wherever the agent is now (the hiding tracker then holds still
-    unless a cone comes)."""
+    unless a cone comes). `position` may be plain floats: it becomes an array only for a wait, so the
+    per-step call costs the other candidates nothing."""
     return np.asarray(position, dtype=float) if candidate_id == WAIT_ID else approach
 
 
