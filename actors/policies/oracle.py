@@ -30,6 +30,7 @@ class OraclePolicy:
         w_time: float = 0.1,
         fair: bool = True,
         seed: int = 0,
+        continuation: int = 0,
     ):
         """
         Args:
@@ -37,13 +38,17 @@ class OraclePolicy:
             w_time: weight of the time-to-goal estimate (s) against exposed seconds.
             fair: fresh enemy noise in the clones (SPEC section 8's fair oracle); False replays the future.
             seed: base of the fresh-noise draws (combined with the episode's seeds).
+            continuation: low-level steps each clone then tracks the goal after the candidate's lookahead, which
+                fills one horizon of lookahead + continuation steps whenever the candidate's hold ends (a rollout
+                of the goal selector: the cost sees where a candidate leaves the agent); 0 = none.
         """
-        if lookahead < 0 or w_time < 0:
-            raise ValueError("need lookahead >= 0 and w_time >= 0")
+        if lookahead < 0 or w_time < 0 or continuation < 0:
+            raise ValueError("need lookahead >= 0, w_time >= 0 and continuation >= 0")
         self.lookahead = lookahead
         self.w_time = w_time
         self.fair = fair
         self.seed = seed
+        self.continuation = continuation
         self.env = None
 
     def attach(self, env) -> None:
@@ -69,9 +74,15 @@ class OraclePolicy:
             # A shallow copy keeps a stateful tracker's (MPPI's warm start) present state out of the real one;
             # the hiding tracker is stateless and the potential field's stall state is copied whole.
             tracker = copy.copy(env.tracker) if env.tracker is not None else None
-            hold = env.hold(clone, copy.deepcopy(env.controller), action, steps, tracker)
+            controller = copy.deepcopy(env.controller)
+            hold = env.hold(clone, controller, action, steps, tracker)
+            exposed, spent = hold.exposed_steps, hold.steps
+            if self.continuation and not clone.done:
+                # The goal (slot 0) for the rest of one horizon, whenever the candidate's hold ended.
+                rest = env.hold(clone, controller, 0, steps + self.continuation - hold.steps, tracker)
+                exposed, spent = exposed + rest.exposed_steps, spent + rest.steps
             left = 0.0 if clone.success else math.hypot(*(clone.goal - clone.position)) / cfg.v_max
-            out[action] = hold.exposed_steps * cfg.dt + self.w_time * (hold.steps * cfg.dt + left)
+            out[action] = exposed * cfg.dt + self.w_time * (spent * cfg.dt + left)
         return out
 
     def select(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> int:
