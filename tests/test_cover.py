@@ -340,6 +340,31 @@ def test_an_oracle_that_knows_the_future_predicts_each_decision_exactly():
             break
 
 
+def test_the_oracles_continuation_is_the_goal_selector_run_on_for_the_rest_of_the_horizon():
+    # fair=False, w_time=0: at every decision the cost of choosing the goal with a continuation of 2H is
+    # exactly the exposure of the real env's next three goal decisions (fewer at the episode's end), and no
+    # cost is below the same oracle's without the continuation (the same noise, a longer horizon).
+    env = HavenNavEnv()
+    obs, info = env.reset(options={"map_seed": 27, "episode_seed": 2})
+    rollout = OraclePolicy(fair=False, w_time=0.0, continuation=2 * env.config.candidates.decision_steps)
+    rollout.attach(env)
+    plain = OraclePolicy(fair=False, w_time=0.0)
+    plain.attach(env)
+    predicted, exposed = [], []
+    while True:
+        longer, shorter = rollout.costs(obs), plain.costs(obs)
+        assert set(longer) == set(shorter) and all(longer[a] >= shorter[a] for a in longer)
+        predicted.append(longer[0])
+        obs, _, term, trunc, info = env.step(0)
+        exposed.append(info["cost"])
+        if term or trunc:
+            break
+    assert sum(exposed) > 0, "the scene has an agent seen"
+    assert predicted == pytest.approx([sum(exposed[k : k + 3]) for k in range(len(exposed))])
+    with pytest.raises(ValueError, match="continuation"):
+        OraclePolicy(continuation=-1)
+
+
 # -- hysteresis by identity, pipelines in checkpoints -------------------------------------------------------
 
 
