@@ -31,6 +31,7 @@ class OraclePolicy:
         fair: bool = True,
         seed: int = 0,
         continuation: int = 0,
+        samples: int = 1,
     ):
         """
         Args:
@@ -41,14 +42,19 @@ class OraclePolicy:
             continuation: low-level steps each clone then tracks the goal after the candidate's lookahead, which
                 fills one horizon of lookahead + continuation steps whenever the candidate's hold ends (a rollout
                 of the goal selector: the cost sees where a candidate leaves the agent); 0 = none.
+            samples: fresh-noise draws per decision, each shared by every candidate; a candidate's cost is its
+                mean over them (fair clones only).
         """
         if lookahead < 0 or w_time < 0 or continuation < 0:
             raise ValueError("need lookahead >= 0, w_time >= 0 and continuation >= 0")
+        if samples < 1 or (samples > 1 and not fair):
+            raise ValueError("need samples >= 1, and samples = 1 when fair=False (the future is one draw)")
         self.lookahead = lookahead
         self.w_time = w_time
         self.fair = fair
         self.seed = seed
         self.continuation = continuation
+        self.samples = samples
         self.env = None
 
     def attach(self, env) -> None:
@@ -64,26 +70,28 @@ class OraclePolicy:
         """The lookahead cost of every valid candidate."""
         if self.env is None:
             raise RuntimeError("the oracle needs attach(env) before it can select")
+        noises = [int(self.rng.integers(2**63)) for _ in range(self.samples)]
+        valid = np.flatnonzero(obs["obs_mask"]).tolist()
+        return {a: sum(self._cost(a, noise) for noise in noises) / len(noises) for a in valid}
+
+    def _cost(self, action: int, noise: int) -> float:
+        """Exposed seconds plus w_time x the time estimate of tracking `action` in one clone."""
         env, world = self.env, self.env.world
         cfg = world.cfg
-        noise = int(self.rng.integers(2**63))
         steps = self.lookahead or env.config.candidates.decision_steps
-        out = {}
-        for action in np.flatnonzero(obs["obs_mask"]).tolist():
-            clone = world.clone(np.random.default_rng(noise) if self.fair else None)
-            # A shallow copy keeps a stateful tracker's (MPPI's warm start) present state out of the real one;
-            # the hiding tracker is stateless and the potential field's stall state is copied whole.
-            tracker = copy.copy(env.tracker) if env.tracker is not None else None
-            controller = copy.deepcopy(env.controller)
-            hold = env.hold(clone, controller, action, steps, tracker)
-            exposed, spent = hold.exposed_steps, hold.steps
-            if self.continuation and not clone.done:
-                # The goal (slot 0) for the rest of one horizon, whenever the candidate's hold ended.
-                rest = env.hold(clone, controller, 0, steps + self.continuation - hold.steps, tracker)
-                exposed, spent = exposed + rest.exposed_steps, spent + rest.steps
-            left = 0.0 if clone.success else math.hypot(*(clone.goal - clone.position)) / cfg.v_max
-            out[action] = exposed * cfg.dt + self.w_time * (spent * cfg.dt + left)
-        return out
+        clone = world.clone(np.random.default_rng(noise) if self.fair else None)
+        # A shallow copy keeps a stateful tracker's (MPPI's warm start) present state out of the real one;
+        # the hiding tracker is stateless and the potential field's stall state is copied whole.
+        tracker = copy.copy(env.tracker) if env.tracker is not None else None
+        controller = copy.deepcopy(env.controller)
+        hold = env.hold(clone, controller, action, steps, tracker)
+        exposed, spent = hold.exposed_steps, hold.steps
+        if self.continuation and not clone.done:
+            # The goal (slot 0) for the rest of one horizon, whenever the candidate's hold ended.
+            rest = env.hold(clone, controller, 0, steps + self.continuation - hold.steps, tracker)
+            exposed, spent = exposed + rest.exposed_steps, spent + rest.steps
+        left = 0.0 if clone.success else math.hypot(*(clone.goal - clone.position)) / cfg.v_max
+        return exposed * cfg.dt + self.w_time * (spent * cfg.dt + left)
 
     def select(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> int:
         costs = self.costs(obs)
