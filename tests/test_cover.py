@@ -365,6 +365,22 @@ def test_the_oracles_continuation_is_the_goal_selector_run_on_for_the_rest_of_th
         OraclePolicy(continuation=-1)
 
 
+def test_the_oracles_samples_average_the_draws_one_sample_oracle_makes_in_turn():
+    env = HavenNavEnv()
+    obs, info = env.reset(options={"map_seed": 27, "episode_seed": 2})
+    for _ in range(6):  # into the part of the episode where an enemy comes near
+        obs, *_ = env.step(0)
+    single, double = OraclePolicy(lookahead=12), OraclePolicy(lookahead=12, samples=2)
+    single.attach(env)
+    double.attach(env)
+    first, second, mean = single.costs(obs), single.costs(obs), double.costs(obs)
+    assert mean == pytest.approx({a: (first[a] + second[a]) / 2 for a in first})
+    assert first != second, "two draws of the enemies' noise cost differently here"
+    for bad in ({"samples": 0}, {"samples": 2, "fair": False}):
+        with pytest.raises(ValueError, match="samples"):
+            OraclePolicy(**bad)
+
+
 # -- hysteresis by identity, pipelines in checkpoints -------------------------------------------------------
 
 
