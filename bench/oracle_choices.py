@@ -5,7 +5,10 @@
 Runs the fair oracle (SPEC section 8; the evaluation tables' lookahead of 20 steps) in the default pipeline,
 with `--wait` offering the wait candidate (`CandidateConfig.wait`), and prints how many of its decisions
 chose the goal, an obstacle or the wait, and for each kind the quantiles of its lookahead cost above the
-cheapest other valid candidate's, over the decisions where it was valid. docs/method.md reads the figures.
+cheapest other valid candidate's, over the decisions where it was valid. It then says how many decisions
+had every candidate seen in the lookahead (exposure the oracle could not avoid by its choice, in that draw of
+the enemies' noise) and what share of the oracle's real exposure those decisions hold. docs/method.md reads
+the figures.
 """
 
 from __future__ import annotations
@@ -39,16 +42,21 @@ def main() -> None:
     chosen: Counter[str] = Counter()
     valid: Counter[str] = Counter()
     above: defaultdict[str, list[float]] = defaultdict(list)
+    cornered = exposed = exposed_cornered = 0.0
     env = HavenNavEnv(cfg)
     for map_seed in range(*args.maps):
         for episode_seed in range(args.episodes):
             obs, _ = env.reset(options={"map_seed": map_seed, "episode_seed": episode_seed})
             oracle = OraclePolicy(lookahead=args.lookahead, w_time=args.w_time)
             oracle.attach(env)
+            # The same seed draws the same noise at each decision: its costs are the exposure part of the oracle's.
+            seen = OraclePolicy(lookahead=args.lookahead, w_time=0.0)
+            seen.attach(env)
             done = False
             while not done:
                 costs = oracle.costs(obs)
                 action = min(costs, key=costs.get)
+                unavoidable = min(seen.costs(obs).values()) > 0
                 chosen[kind(int(env.cands.ids[action]))] += 1
                 for slot, cost in costs.items():
                     others = [c for s, c in costs.items() if s != slot]
@@ -56,8 +64,11 @@ def main() -> None:
                         k = kind(int(env.cands.ids[slot]))
                         valid[k] += 1
                         above[k].append(cost - min(others))
-                obs, _, terminated, truncated, _ = env.step(action)
+                obs, _, terminated, truncated, info = env.step(action)
                 done = terminated or truncated
+                cornered += unavoidable
+                exposed += info["cost"]
+                exposed_cornered += info["cost"] if unavoidable else 0.0
     total = sum(chosen.values())
     print(f"{total} decisions on maps {args.maps[0]}..{args.maps[1] - 1} x {args.episodes} episodes"
           f" (wait candidate {'offered' if args.wait else 'not offered'}, lookahead {args.lookahead}, w_time {args.w_time})")  # fmt: skip
@@ -66,6 +77,9 @@ def main() -> None:
         if valid[k]:
             q = np.percentile(above[k], [5, 25, 50, 75, 95])
             print(f"  {k:<9} {chosen[k]:>6} {valid[k]:>6}   " + " / ".join(f"{v:+.2f}" for v in q))
+    share = exposed_cornered / exposed if exposed else 0.0
+    print(f"every candidate seen in the lookahead: {cornered:.0f} decisions ({cornered / total:.1%}), holding"
+          f" {exposed_cornered:.2f} of the oracle's {exposed:.2f} exposed s ({share:.0%})")
 
 
 if __name__ == "__main__":
