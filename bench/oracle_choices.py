@@ -1,6 +1,6 @@
 """What the fair oracle chooses, by kind of candidate, and what each kind costs it.
 
-    python bench/oracle_choices.py --maps 0 6 --episodes 1 [--wait] [--lookahead 20] [--w-time 0.1]
+    python bench/oracle_choices.py --maps 0 6 --episodes 1 [--wait] [--lookahead 20] [--w-time 0.1] [--continuation 0]
 
 Runs the fair oracle (SPEC section 8; the evaluation tables' lookahead of 20 steps) in the default pipeline,
 with `--wait` offering the wait candidate (`CandidateConfig.wait`), and prints how many of its decisions
@@ -36,6 +36,7 @@ def main() -> None:
     parser.add_argument("--wait", action="store_true", help="offer the wait candidate")
     parser.add_argument("--lookahead", type=int, default=20, help="the oracle's lookahead in low-level steps")
     parser.add_argument("--w-time", type=float, default=0.1, help="the oracle's time weight")
+    parser.add_argument("--continuation", type=int, default=0, help="steps the oracle's clones then track the goal")
     args = parser.parse_args()
     base = EnvConfig()
     cfg = dataclasses.replace(base, candidates=dataclasses.replace(base.candidates, wait=args.wait))
@@ -47,10 +48,10 @@ def main() -> None:
     for map_seed in range(*args.maps):
         for episode_seed in range(args.episodes):
             obs, _ = env.reset(options={"map_seed": map_seed, "episode_seed": episode_seed})
-            oracle = OraclePolicy(lookahead=args.lookahead, w_time=args.w_time)
+            oracle = OraclePolicy(lookahead=args.lookahead, w_time=args.w_time, continuation=args.continuation)
             oracle.attach(env)
             # The same seed draws the same noise at each decision: its costs are the exposure part of the oracle's.
-            seen = OraclePolicy(lookahead=args.lookahead, w_time=0.0)
+            seen = OraclePolicy(lookahead=args.lookahead, w_time=0.0, continuation=args.continuation)
             seen.attach(env)
             done = False
             while not done:
@@ -71,7 +72,8 @@ def main() -> None:
                 exposed_cornered += info["cost"] if unavoidable else 0.0
     total = sum(chosen.values())
     print(f"{total} decisions on maps {args.maps[0]}..{args.maps[1] - 1} x {args.episodes} episodes"
-          f" (wait candidate {'offered' if args.wait else 'not offered'}, lookahead {args.lookahead}, w_time {args.w_time})")  # fmt: skip
+          f" (wait candidate {'offered' if args.wait else 'not offered'}, lookahead {args.lookahead}, w_time {args.w_time},"
+          f" continuation {args.continuation})")  # fmt: skip
     print("kind        chosen  valid   cost above the cheapest other: 5 / 25 / 50 / 75 / 95 %")
     for k in ("goal", "obstacle", "wait"):
         if valid[k]:
