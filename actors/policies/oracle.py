@@ -7,9 +7,12 @@ straight-line distance left at the speed cap; zero once the goal is reached). Fa
 fresh enemy noise, the same draw for every candidate: the oracle knows the present and the dynamics, not the
 future. With `fair=False` each clone replays the world's own generator: it knows the future noise too.
 
-It bounds what any selector over the same candidates and tracker can reach; each subgoal method's regret is
-its exposure minus the oracle's on the same (map, episode) units (`python -m actors eval`). It selects in
-the pipeline of the env config (`--env.candidates.generator paper --env.tracker pf ...` bounds the paper's).
+`continuation` rolls the goal selector on past the candidate and `samples` averages several noise draws. It
+is the reference each selector over the same candidates and tracker is measured against, not a proven
+bound: the rollout is seen less than the 20-step lookahead on some units (docs/evaluation.md, "The oracle
+and regret"). Each subgoal method's regret is its exposure minus the oracle's on the same (map, episode)
+units (`python -m actors eval`). It selects in the pipeline of the env config (`--env.candidates.generator
+paper --env.tracker pf ...` is the paper's reference).
 """
 
 from __future__ import annotations
