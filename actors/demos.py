@@ -55,6 +55,9 @@ class DemosConfig:
     """Oracle: low-level steps each candidate is tried for; 0 = the decision period H."""
     w_time: float = 0.1
     """Oracle: weight of the time-to-goal estimate (s) against exposed seconds."""
+    continuation: int = 0
+    """Oracle: low-level steps each clone then tracks the goal after the lookahead (the rollout oracle,
+    docs/evaluation.md); 0 = none."""
     progress: bool = True
     """Show a progress bar (episodes/s, ETA) on stderr."""
     actor: ActorConfig = dataclasses.field(default_factory=ActorConfig)
@@ -72,7 +75,7 @@ def episode_seeds(cfg: DemosConfig) -> list[tuple[int, int]]:
 def record_episode(cfg: DemosConfig, map_seed: int, episode_seed: int) -> tuple[dict[str, np.ndarray], dict[str, float]]:
     """One oracle episode: its transitions (stacked, replay layout) and its metrics."""
     env = make_env(cfg.actor.policy, training_env_config(cfg.actor))
-    oracle = OraclePolicy(lookahead=cfg.lookahead, w_time=cfg.w_time, seed=cfg.seed)
+    oracle = OraclePolicy(lookahead=cfg.lookahead, w_time=cfg.w_time, seed=cfg.seed, continuation=cfg.continuation)
     obs, info = env.reset(options={"map_seed": map_seed, "episode_seed": episode_seed})
     oracle.attach(env)
     adder = SMDPAdder(batch_size=1)
@@ -97,8 +100,10 @@ def check(cfg: DemosConfig) -> None:
     if cfg.actor.policy not in DEMONSTRABLE:
         raise ConfigError(f"--actor.policy {cfg.actor.policy}: the oracle demonstrates the subgoal methods the "
                           f"learner trains ({', '.join(DEMONSTRABLE)})")  # fmt: skip
-    if cfg.episodes < 1 or cfg.workers < 1 or cfg.lookahead < 0 or cfg.w_time < 0:
-        raise ConfigError("need --episodes >= 1, --workers >= 1, --lookahead >= 0 and --w-time >= 0")
+    if cfg.episodes < 1 or cfg.workers < 1 or cfg.lookahead < 0 or cfg.w_time < 0 or cfg.continuation < 0:
+        raise ConfigError(
+            "need --episodes >= 1, --workers >= 1, --lookahead >= 0, --w-time >= 0 and --continuation >= 0"
+        )
     if Path(cfg.out).exists():
         raise ConfigError(f"--out {cfg.out} exists: choose another path or remove it")
     check_writable_file(cfg.out, "--out")
