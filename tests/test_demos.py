@@ -11,7 +11,10 @@ import numpy as np
 import pytest
 import torch
 
+from actors.actor import training_env_config
 from actors.demos import DemosConfig, episode_seeds, main as demos_main, record, record_episode
+from actors.policies.oracle import OraclePolicy
+from actors.rollout import make_env
 from common.config import ActorConfig, ConfigError, DemoConfig, EnvConfig, LearnerConfig, WorldConfig, parse_cli
 from common.link import LocalLink
 from common.networks import build_model
@@ -182,3 +185,23 @@ def test_config_and_command_line_errors(demo_file, tmp_path, capsys):
         demos_main(["--help"])
     out = capsys.readouterr().out
     assert "--episodes" in out and "--actor.train-map-seeds" in out
+
+
+def test_demonstrations_by_the_rollout_oracle_choose_as_that_oracle_does(tmp_path):
+    cfg = demos_config(tmp_path / "demos.npz", continuation=16)
+    map_seed, episode_seed = episode_seeds(cfg)[0]
+    items, _ = record_episode(cfg, map_seed, episode_seed)
+    env = make_env(cfg.actor.policy, training_env_config(cfg.actor))
+    obs, info = env.reset(options={"map_seed": map_seed, "episode_seed": episode_seed})
+    oracle = OraclePolicy(seed=cfg.seed, continuation=16)
+    oracle.attach(env)
+    chosen, done = [], False
+    while not done:
+        chosen.append(oracle.select(obs, info))
+        obs, _, terminated, truncated, info = env.step(chosen[-1])
+        done = terminated or truncated
+    assert items["action"].tolist() == chosen
+    plain, _ = record_episode(dataclasses.replace(cfg, continuation=0), map_seed, episode_seed)
+    assert plain["action"].tolist() != chosen, "the continuation changes what the oracle demonstrates here"
+    with pytest.raises(ConfigError, match="--continuation"):
+        record(dataclasses.replace(cfg, continuation=-1))
