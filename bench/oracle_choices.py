@@ -50,14 +50,11 @@ def main() -> None:
             obs, _ = env.reset(options={"map_seed": map_seed, "episode_seed": episode_seed})
             oracle = OraclePolicy(lookahead=args.lookahead, w_time=args.w_time, continuation=args.continuation)
             oracle.attach(env)
-            # The same seed draws the same noise at each decision: its costs are the exposure part of the oracle's.
-            seen = OraclePolicy(lookahead=args.lookahead, w_time=0.0, continuation=args.continuation)
-            seen.attach(env)
             done = False
             while not done:
-                costs = oracle.costs(obs)
+                costs, seen = oracle.evaluate(obs)
                 action = min(costs, key=costs.get)
-                unavoidable = min(seen.costs(obs).values()) > 0
+                unavoidable = min(seen.values()) > 0
                 chosen[kind(int(env.cands.ids[action]))] += 1
                 for slot, cost in costs.items():
                     others = [c for s, c in costs.items() if s != slot]

@@ -71,14 +71,23 @@ class OraclePolicy:
 
     def costs(self, obs: dict[str, np.ndarray]) -> dict[int, float]:
         """The lookahead cost of every valid candidate."""
+        return self.evaluate(obs)[0]
+
+    def evaluate(self, obs: dict[str, np.ndarray]) -> tuple[dict[int, float], dict[int, float]]:
+        """Every valid candidate's lookahead cost and, from the same rollouts, its exposed seconds (means over
+        the decision's noise draws)."""
         if self.env is None:
             raise RuntimeError("the oracle needs attach(env) before it can select")
         noises = [int(self.rng.integers(2**63)) for _ in range(self.samples)]
-        valid = np.flatnonzero(obs["obs_mask"]).tolist()
-        return {a: sum(self._cost(a, noise) for noise in noises) / len(noises) for a in valid}
+        costs, exposed = {}, {}
+        for action in np.flatnonzero(obs["obs_mask"]).tolist():
+            rollouts = [self._rollout(action, noise) for noise in noises]
+            costs[action] = sum(seen + self.w_time * time for seen, time in rollouts) / len(rollouts)
+            exposed[action] = sum(seen for seen, _ in rollouts) / len(rollouts)
+        return costs, exposed
 
-    def _cost(self, action: int, noise: int) -> float:
-        """Exposed seconds plus w_time x the time estimate of tracking `action` in one clone."""
+    def _rollout(self, action: int, noise: int) -> tuple[float, float]:
+        """Exposed seconds and the time estimate (s) of tracking `action` in one clone."""
         env, world = self.env, self.env.world
         cfg = world.cfg
         steps = self.lookahead or env.config.candidates.decision_steps
@@ -94,7 +103,7 @@ class OraclePolicy:
             rest = env.hold(clone, controller, 0, steps + self.continuation - hold.steps, tracker)
             exposed, spent = exposed + rest.exposed_steps, spent + rest.steps
         left = 0.0 if clone.success else math.hypot(*(clone.goal - clone.position)) / cfg.v_max
-        return exposed * cfg.dt + self.w_time * (spent * cfg.dt + left)
+        return exposed * cfg.dt, spent * cfg.dt + left
 
     def select(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> int:
         costs = self.costs(obs)
