@@ -24,7 +24,7 @@ from actors.tracker import HidingTracker
 from actors.world import StepResult, World
 from common.candidates import Candidates, make_candidates, subgoal_reached, tracking_target
 from common.config import TRACKERS, EnvConfig
-from common.features import History, candidate_features, feature_hypotheses, feature_names
+from common.features import History, candidate_features, feature_hypotheses, feature_names, via_hypotheses
 
 #: (world, target) -> command u for one low-level step.
 Tracker = Callable[[World, np.ndarray], np.ndarray]
@@ -211,6 +211,7 @@ class HavenNavEnv(SMDPEnv):
             pos, world.velocity, world.goal, cands, world.enemies, world.obstacles, len(world.seeing) > 0,
             cc.features, world.enemy_velocity, world.cfg.v_max,
             feature_hypotheses(tuple(cc.feature_heading_spread), world.cfg.enemy_turn_std, world.cfg.dt),
+            cc.decision_steps * world.cfg.dt, via_hypotheses(world.cfg.enemy_turn_std, world.cfg.dt),
         )  # fmt: skip
         seq, pad = self.history.build(self.features)
         return {"obs": seq, "obs_mask": cands.mask.astype(np.uint8), "pad_mask": pad}

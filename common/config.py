@@ -781,7 +781,7 @@ _FIELD_RULES: dict[type, dict[str, Any]] = {
         "fov_range": _positive, "ring_range": _at_least(0), "n_rays": _at_least(1),
     },
     CandidateConfig: {
-        "generator": _one_of("cover", "paper"), "features": _one_of("exposure", "paper"),
+        "generator": _one_of("cover", "paper"), "features": _one_of("exposure", "lookahead", "paper"),
         "max_candidates": _at_least(1), "history": _at_least(1), "history_mode": _one_of("chosen", "tile"),
         "decision_steps": _at_least(1), "ring_points": _at_least(0), "ring_radius": _positive,
         "cover_angles": _at_least(1), "cover_margin": _at_least(0), "cover_range": _at_least(0),
@@ -797,7 +797,7 @@ _FIELD_RULES: dict[type, dict[str, Any]] = {
     ZenohConfig: {"namespace": _rule(lambda v: v.strip("/"), "must not be empty"), "mode": _one_of("peer", "client")},
     EnvConfig: {"tracker": _one_of(*TRACKERS)},
     ModelConfig: {
-        "arch": _one_of("dtqn", "lstm"), "features": _one_of("exposure", "paper"), "n_features": _at_least(1), "history": _at_least(1), "d_model": _at_least(1),
+        "arch": _one_of("dtqn", "lstm"), "features": _one_of("exposure", "lookahead", "paper"), "n_features": _at_least(1), "history": _at_least(1), "d_model": _at_least(1),
         "n_layers": _at_least(1), "n_heads": _at_least(1), "dim_feedforward": _at_least(1),
         "dropout": _below_one,
     },

@@ -10,6 +10,10 @@
   one of those times (how good a cover it is); `cone_margin`, the distance from the candidate to the nearest enemy sector (negative inside one);
   `enemy_facing`, the cosine between the nearest enemy's heading and its direction to the candidate;
   `d_cand_goal`, the candidate's distance to the goal.
+- `lookahead`: the exposure schema, then two that price the whole route the way the rollout oracle does
+  (docs/method.md): `via_seen`, the expected seconds seen within the next `VIA_TIMES` going straight toward the
+  candidate at the speed cap for one decision period (or until there), then straight to the goal, with the
+  enemies on the heading hypotheses `VIA_SPREAD`; `via_time`, that route's time to the goal (s).
 
 Pure functions of what the robot knows (its pose, the goal, obstacle polygons, enemy states), shared by the
 2D actors and the 3D bridge so both feed the DTQN the same numbers.
@@ -31,10 +35,18 @@ FEATURE_NAMES = (
 )  # fmt: skip
 N_FEATURES = len(FEATURE_NAMES)
 EXPOSURE_FEATURE_NAMES = FEATURE_NAMES + ("path_seen", "stay_seen", "cone_margin", "enemy_facing", "d_cand_goal")
-FEATURE_SCHEMAS: dict[str, tuple[str, ...]] = {"paper": FEATURE_NAMES, "exposure": EXPOSURE_FEATURE_NAMES}
+LOOKAHEAD_FEATURE_NAMES = EXPOSURE_FEATURE_NAMES + ("via_seen", "via_time")
+FEATURE_SCHEMAS: dict[str, tuple[str, ...]] = {
+    "paper": FEATURE_NAMES, "exposure": EXPOSURE_FEATURE_NAMES, "lookahead": LOOKAHEAD_FEATURE_NAMES,
+}
 """Feature names by schema name; a checkpoint records its schema's name and names."""
 FEATURE_TIMES = tuple(0.5 * j for j in range(1, 11))
 """Prediction times (s) of path_seen and stay_seen."""
+VIA_TIMES = tuple(0.5 * j for j in range(1, 31))
+"""Prediction times (s) of via_seen: the 15 s the rollout oracle looks ahead."""
+VIA_SPREAD = (-1.0, 0.0, 1.0)
+"""Heading hypotheses of via_seen, in standard deviations of the drift: constant velocity alone overshoots
+by 15 s, and these priced better (docs/method.md)."""
 #: cone_margin is clipped to +-this (m): farther from every sector than this is as safe as it gets.
 MARGIN_CLIP = 5.0
 
@@ -47,6 +59,14 @@ def feature_hypotheses(spread: tuple[float, ...], turn_std: float, dt: float) ->
         return None
     steps = np.maximum(1, np.round(np.asarray(FEATURE_TIMES) / dt).astype(int))
     return HeadingHypotheses.after(steps, spread, turn_std, dt)
+
+
+@functools.lru_cache(maxsize=8)
+def via_hypotheses(turn_std: float, dt: float) -> HeadingHypotheses:
+    """The heading hypotheses via_seen predicts with at `VIA_TIMES`, for enemies turned by N(0, turn_std)
+    every dt seconds."""
+    steps = np.maximum(1, np.round(np.asarray(VIA_TIMES) / dt).astype(int))
+    return HeadingHypotheses.after(steps, VIA_SPREAD, turn_std, dt)
 
 
 def feature_names(schema: str) -> tuple[str, ...]:
@@ -71,10 +91,13 @@ def candidate_features(
     enemy_velocity: np.ndarray | None = None,
     v_max: float = 1.0,
     hypotheses: HeadingHypotheses | None = None,
+    leg_seconds: float | None = None,
+    via: HeadingHypotheses | None = None,
 ) -> np.ndarray:
     """(C, F) float32 features of `schema` in its order; padded slots are zeros. The exposure schema also
     needs the enemies' velocities and the speed cap, and predicts with `hypotheses` (`feature_hypotheses`;
-    None = constant velocity).
+    None = constant velocity); the lookahead schema also needs the decision period `leg_seconds` and its
+    hypotheses `via` (`via_hypotheses`).
 
     n_vis and d_min_enemy are measured at each candidate's approach point (SPEC section 2): a centroid lies
     inside its own obstacle, so nothing ever sees it. `occluders` are the obstacles (an `Obstacles`, or their
@@ -104,7 +127,12 @@ def candidate_features(
         feature_names(schema)  # an unknown schema is an error, not the paper's
         if enemy_velocity is None:
             raise ValueError(f"the {schema!r} feature schema needs enemy_velocity")
-        f = np.concatenate([f, exposure_features(agent_pos, goal, cands, enemies, enemy_velocity, occluders, v_max, hypotheses)], axis=1)
+        parts = [f, exposure_features(agent_pos, goal, cands, enemies, enemy_velocity, occluders, v_max, hypotheses)]
+        if schema == "lookahead":
+            if leg_seconds is None or via is None:
+                raise ValueError("the 'lookahead' feature schema needs leg_seconds and via")
+            parts.append(via_features(agent_pos, goal, cands, enemies, enemy_velocity, occluders, v_max, leg_seconds, via))
+        f = np.concatenate(parts, axis=1)
     f[~present] = 0.0
     return f.astype(np.float32)
 
@@ -161,6 +189,42 @@ def exposure_features(
     out[:, 2] = np.clip(margin.min(axis=1), -MARGIN_CLIP, MARGIN_CLIP)
     nearest = r.argmin(axis=1)
     out[:, 3] = along[np.arange(C), nearest]
+    return out
+
+
+def via_features(
+    agent_pos: np.ndarray,
+    goal: np.ndarray,
+    cands: Candidates,
+    enemies: EnemyState,
+    enemy_velocity: np.ndarray,
+    occluders: Obstacles | np.ndarray,
+    v_max: float,
+    leg_seconds: float,
+    via: HeadingHypotheses,
+) -> np.ndarray:
+    """(C, 2) via_seen and via_time (see the module docstring): the route heads for each candidate's approach
+    point for at most `leg_seconds`, then for the goal; only the times before it arrives count."""
+    times = np.asarray(VIA_TIMES)
+    p = np.asarray(agent_pos, dtype=float)
+    g = np.asarray(goal, dtype=float)
+    rel = cands.approach - p
+    d1 = np.hypot(rel[:, 0], rel[:, 1])
+    t1 = np.minimum(leg_seconds, d1 / v_max)
+    turn = p + rel * (v_max * t1 / np.maximum(d1, 1e-9))[:, None]  # where the route turns for the goal
+    rest = g - turn
+    d2 = np.hypot(rest[:, 0], rest[:, 1])
+    arrive = t1 + d2 / v_max
+    first = p + rel[:, None] * (v_max * np.minimum(times[None], t1[:, None]) / np.maximum(d1, 1e-9)[:, None])[..., None]
+    along = np.clip(v_max * (times[None] - t1[:, None]), 0.0, d2[:, None]) / np.maximum(d2, 1e-9)[:, None]
+    second = turn[:, None] + along[..., None] * rest[:, None]
+    points = np.where((times[None] <= t1[:, None])[..., None], first, second)  # (C, T, 2)
+    out = np.zeros((len(d1), 2))
+    out[:, 1] = arrive
+    if enemies.count:
+        edges = occluders.edges if isinstance(occluders, Obstacles) else np.asarray(occluders, dtype=float)
+        seen = via.seen_chance(points, enemies, enemy_velocity, edges)
+        out[:, 0] = (seen * (times[None] <= arrive[:, None])).sum(axis=1) * (times[1] - times[0])
     return out
 
 

@@ -48,7 +48,7 @@ _NORMALIZATION: dict[str, tuple[float, float]] = {
     "cx": (5.0, 10.0), "cy": (5.0, 10.0), "cx-x": (0.0, 10.0), "cy-y": (0.0, 10.0), "d_cand": (0.0, 10.0),
     "n_enemy": (0.0, 5.0), "d_min_enemy": (0.0, 10.0), "n_vis": (0.0, 5.0), "seen": (0.0, 1.0),
     "path_seen": (0.0, 1.0), "stay_seen": (0.0, 1.0), "cone_margin": (0.0, 2.5), "enemy_facing": (0.0, 1.0),
-    "d_cand_goal": (0.0, 10.0),
+    "d_cand_goal": (0.0, 10.0), "via_seen": (0.0, 2.0), "via_time": (0.0, 20.0),
 }  # fmt: skip
 DEFAULT_FEATURE_OFFSETS: tuple[float, ...] = tuple(_NORMALIZATION[n][0] for n in FEATURE_NAMES)
 """Subtracted from each raw feature before scaling (the workspace centre for absolute positions)."""

@@ -33,7 +33,7 @@ from actors.policies.goal import GoalPolicy
 from actors.tracker import HidingTracker
 from common.candidates import centroids, make_candidates, subgoal_reached, tracking_target
 from common.config import EnvConfig, WorldConfig
-from common.features import History, candidate_features, feature_hypotheses
+from common.features import History, candidate_features, feature_hypotheses, via_hypotheses
 from common.geometry import EnemyState, Obstacles, box_edges, seen_by, visibility_polygons, visibility_union
 
 
@@ -254,6 +254,7 @@ class BridgePlanner:
         features = candidate_features(
             pos, vel, self.goal, cands, enemies, self.obstacles.edges, len(seeing) > 0, cc.features, enemy_vel, cfg.v_ref,
             feature_hypotheses(tuple(cc.feature_heading_spread), self.pipeline.world.enemy_turn_std, cfg.period),
+            cc.decision_steps * cfg.period, via_hypotheses(self.pipeline.world.enemy_turn_std, cfg.period),
         )  # fmt: skip
         seq, pad = self.history.build(features)
         obs = {"obs": seq, "obs_mask": cands.mask.astype(np.uint8), "pad_mask": pad}
