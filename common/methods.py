@@ -23,6 +23,7 @@ SUBGOAL = {
     "haven-k1": "actors.policies.haven:HavenPolicy",
     "oracle": "actors.policies.oracle:OraclePolicy",
     "goal": "actors.policies.goal:GoalPolicy",
+    "route": "actors.policies.route:RoutePolicy",
     "lstm-mpc": "actors.policies.lstm_mpc:LSTMMPCPolicy",
 }
 METHODS = tuple(LOW_LEVEL) + tuple(SUBGOAL)

@@ -38,6 +38,7 @@ from actors.world import WorldMap, generate_map
 from common.candidates import WAIT_ID
 from common.checkpoint import CheckpointError, save_checkpoint
 from common.config import EnvConfig, ModelConfig, WorldConfig, ZenohConfig
+from common.features import feature_names
 from common.geometry import EnemyState
 from common.model import DTQN, model_to_dict, select_subgoal
 from common.pipeline import pipeline_record
@@ -174,14 +175,16 @@ class RecordingSelector:
         return choice
 
 
-def test_dtqn_weights_file_loads_and_drives_valid_decisions(tmp_path) -> None:
+@pytest.mark.parametrize("schema", ["exposure", "lookahead"])
+def test_dtqn_weights_file_loads_and_drives_valid_decisions(tmp_path, schema: str) -> None:
     torch.manual_seed(3)
-    model_cfg = ModelConfig()
+    width = len(feature_names(schema))
+    model_cfg = ModelConfig(features=schema, n_features=width)
     model = DTQN(model_cfg)
     path = tmp_path / "checkpoint.pt"
     # Features predicted along heading hypotheses: the bridge lays them out from its own period and world.
     env = EnvConfig()
-    env.candidates = dataclasses.replace(env.candidates, feature_heading_spread=(-1.0, 0.0, 1.0))
+    env.candidates = dataclasses.replace(env.candidates, features=schema, feature_heading_spread=(-1.0, 0.0, 1.0))
     pipeline = pipeline_record(env)
     save_checkpoint(path, {"dqn": {"model": model_to_dict(model_cfg), "online": model.state_dict(), "updates": 0}, "pipeline": pipeline})
     cfg = BridgeConfig(selector="dtqn", checkpoint=str(path), progress_seconds=0.0)
@@ -194,7 +197,7 @@ def test_dtqn_weights_file_loads_and_drives_valid_decisions(tmp_path) -> None:
     assert planner.candidates == env.candidates and planner.tracker is not None, "the checkpoint's pipeline"
     policy = selector.inner
     for n, (obs, info, choice) in enumerate(selector.calls):
-        assert obs["obs"].shape == (9, 3, 21) and obs["obs"].dtype == np.float32
+        assert obs["obs"].shape == (9, 3, width) and obs["obs"].dtype == np.float32
         assert obs["pad_mask"].tolist() == [[0, 0, 1], [0, 1, 1], [1, 1, 1]][min(n, 2)]
         assert obs["obs_mask"][0] == 1 and obs["obs_mask"][choice] == 1
         q = policy.q_values(obs)
@@ -205,6 +208,10 @@ def test_dtqn_weights_file_loads_and_drives_valid_decisions(tmp_path) -> None:
         assert np.allclose(obs["obs"][valid, -1, 0:2], obs["obs"][0, -1, 0:2])  # each candidate row: the robot's x, y
         chances = obs["obs"][valid, -1, 16:18]  # path_seen, stay_seen: mean chances
         assert ((chances >= 0) & (chances <= 1)).all()
+        if schema == "lookahead":  # the goal's route is the straight line: its time is d_goal at the speed cap
+            via_seen, via_time = obs["obs"][valid, -1, 21], obs["obs"][0, -1, 22]
+            assert ((via_seen >= 0) & (via_seen <= 15)).all()
+            assert via_time == pytest.approx(obs["obs"][0, -1, 6] / cfg.v_ref, rel=1e-5)
 
 
 def test_dtqn_selector_reports_unusable_weights(tmp_path) -> None:

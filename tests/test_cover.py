@@ -20,7 +20,10 @@ from common.candidates import (
     tracking_target,
 )  # fmt: skip
 from common.config import ConfigError, EnvConfig, TrackerConfig, WorldConfig, method_env, paper_env
-from common.features import EXPOSURE_FEATURE_NAMES, FEATURE_TIMES, candidate_features, exposure_features, feature_hypotheses
+from common.features import (
+    EXPOSURE_FEATURE_NAMES, FEATURE_TIMES, LOOKAHEAD_FEATURE_NAMES, candidate_features, exposure_features, feature_hypotheses,
+    via_features, via_hypotheses,
+)  # fmt: skip
 from common.geometry import EnemyState, Obstacles
 from common.pipeline import env_from_record, pipeline_record
 
@@ -182,6 +185,56 @@ def test_exposure_schema_extends_the_papers_sixteen():
         candidate_features(*args, "exposure")
     with pytest.raises(ValueError, match="unknown feature schema"):
         candidate_features(*args, "nope", v)
+
+
+def test_via_features_price_the_route_through_each_candidate_to_the_goal():
+    # The agent at the origin, the goal 10 m east; a still enemy at (5, -4) looks north (60 deg, 5 m): the
+    # straight line is in its sector for |x - 5| <= 4 tan 30 deg, times 3.0 .. 7.0 s at 1 m/s, 9 samples of
+    # 0.5 s. Via B (0, 6) the route heads north for one period (2 s) and passes the sector's far edge.
+    # No drift (turn_std 0): all three hypotheses are the constant-velocity track.
+    e, v = enemy(5.0, -4.0, math.pi / 2)
+    agent, goal = np.zeros(2), np.array([10.0, 0.0])
+    pts = np.array([goal, [0.0, 6.0]])
+    c = Candidates(pts, pts.copy(), np.ones(2, bool), np.full(2, -1), np.arange(2))
+    via = via_hypotheses(0.0, 0.25)
+    seen, time_ = via_features(agent, goal, c, e, v, Obstacles([]), 1.0, 2.0, via).T
+    assert seen[0] == pytest.approx(4.5) and 0 < seen[1] < seen[0]
+    np.testing.assert_allclose(time_, [10.0, 2.0 + math.hypot(10.0, 2.0)])
+    wall = np.array([[3.0, -2.0], [7.0, -2.0], [7.0, -1.5], [3.0, -1.5]])  # between the enemy and both routes
+    hidden = via_features(agent, goal, c, e, v, Obstacles([wall]), 1.0, 2.0, via)
+    np.testing.assert_array_equal(hidden[:, 0], 0.0)
+    np.testing.assert_array_equal(hidden[:, 1], time_)
+    # Only the times before arrival count: a goal at x = 3 is reached at 3 s, the one seen sample.
+    near = np.array([3.0, 0.0])
+    one = Candidates(near[None], near[None], np.ones(1, bool), np.full(1, -1), np.arange(1))
+    assert via_features(agent, near, one, e, v, Obstacles([]), 1.0, 2.0, via)[0, 0] == pytest.approx(0.5)
+    nobody = EnemyState(np.zeros((0, 2)), np.zeros(0), np.zeros(0), 5.0, 1.5)
+    np.testing.assert_array_equal(via_features(agent, goal, c, nobody, np.zeros((0, 2)), Obstacles([]), 1.0, 2.0, via)[:, 0], 0.0)
+
+
+def test_lookahead_schema_extends_the_exposure_schema():
+    e, v = enemy(0.0, 5.0, 0.0)
+    c = cover((3.0, 0.0), (14.0, 14.0), [square(6.0, 5.0, 0.7)], e, v)
+    args = (np.array([3.0, 0.0]), np.zeros(2), np.array([14.0, 14.0]), c, e, Obstacles([square(6.0, 5.0, 0.7)]), False)
+    exposure = candidate_features(*args, "exposure", v, 1.0)
+    full = candidate_features(*args, "lookahead", v, 1.0, None, 2.0, via_hypotheses(0.1, 0.25))
+    assert full.shape == (c.count, len(LOOKAHEAD_FEATURE_NAMES)) == (15, 23)
+    np.testing.assert_array_equal(full[:, :21], exposure)
+    assert np.all(full[~c.mask & (c.ids < 0)] == 0), "padding stays zero"
+    with pytest.raises(ValueError, match="leg_seconds and via"):
+        candidate_features(*args, "lookahead", v, 1.0)
+
+
+def test_env_with_the_lookahead_schema_prices_the_goal_by_its_straight_line():
+    cfg = EnvConfig()
+    cfg.candidates = dataclasses.replace(cfg.candidates, features="lookahead")
+    env = HavenNavEnv(cfg)
+    obs, _ = env.reset(options={"map_seed": 3, "episode_seed": 0})
+    assert obs["obs"].shape == (9, 3, 23) and env.observation_space.contains(obs)
+    goal_row = obs["obs"][0, -1]
+    assert goal_row[22] == pytest.approx(goal_row[6] / cfg.world.v_max, rel=1e-5)
+    obs, *_ = env.step(0)
+    assert env.observation_space.contains(obs)
 
 
 # -- the hiding tracker -------------------------------------------------------------------------------------
