@@ -12,7 +12,9 @@ Loops (each on evaluation-style maps, fixed seeds, resets included; exposure is 
   history every H = 20 steps), always choosing the goal, and choosing uniformly among the valid candidates
   (what a training actor at epsilon 1 does).
 - env drift-features: the default pipeline with the exposure features predicted along the tracker's heading
-  hypotheses (`--actor.env.candidates.feature-heading-spread -1 0 1`), with its ratio to the default's.
+  hypotheses (`--actor.env.candidates.feature-heading-spread -1 0 1`), with its ratio to the default's;
+- env lookahead-features: the default pipeline with the lookahead schema (`--actor.env.candidates.features
+  lookahead`: the route's predicted exposure over 15 s), with its ratio to the default's.
 Per tier (common/world_presets.py, docs/tiers.md): the world floor, pf-fov, the hiding tracker and the env's
 default pipeline choosing uniformly, in each tier's own world (its counts, not --obstacles/--enemies), with
 the ratio to the default tier's figure. Each figure is the best of --repeats runs, as CPU time of this process (`time.process_time`, robust to other
@@ -356,15 +358,17 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{args.obstacles} obstacles, {args.enemies} enemies, {args.episodes} episodes per loop, best of {args.repeats}")
     floor_cpu, floor_wall = best_rate(lambda: world_floor(cfg, args.episodes), args.repeats)
     print("low-level steps/s (CPU time | wall time):")
-    print(f"  world floor            {floor_cpu:8.0f} | {floor_wall:8.0f}")
+    print(f"  {'world floor':34s} {floor_cpu:8.0f} | {floor_wall:8.0f}")
     for name, loop in (("pf-fov", pf_fov), ("hiding tracker", hiding)):
         cpu, wall = best_rate(lambda: loop(cfg, args.episodes), args.repeats)
-        print(f"  {name:22s} {cpu:8.0f} | {wall:8.0f}   {cpu / floor_cpu:.2f}x the floor")
-    # The features' heading hypotheses (an option, docs/method.md) change only the features, so the same
-    # choices give the same episodes: the ratio to the default is their cost.
+        print(f"  {name:34s} {cpu:8.0f} | {wall:8.0f}   {cpu / floor_cpu:.2f}x the floor")
+    # The features' heading hypotheses and the lookahead schema (options, docs/method.md) change only the
+    # features, so the same choices give the same episodes: the ratio to the default is their cost.
     drift = dataclasses.replace(cfg, candidates=dataclasses.replace(cfg.candidates, feature_heading_spread=(-1.0, 0.0, 1.0)))
+    lookahead = dataclasses.replace(cfg, candidates=dataclasses.replace(cfg.candidates, features="lookahead"))
+    pipelines = (("default", cfg), ("paper", paper_env(cfg)), ("drift-features", drift), ("lookahead-features", lookahead))
     rates: dict[tuple[str, bool], float] = {}
-    for pipeline, env_cfg in (("default", cfg), ("paper", paper_env(cfg)), ("drift-features", drift)):
+    for pipeline, env_cfg in pipelines:
         for uniform in (False, True):
             counts: list[tuple[int, int]] = []
 
@@ -376,9 +380,9 @@ def main(argv: list[str] | None = None) -> int:
             steps, decisions = counts[-1]
             label = f"env {pipeline} ({'uniform' if uniform else 'goal'})"
             rates[pipeline, uniform] = cpu
-            versus = f", {cpu / rates['default', uniform]:.3f}x the default's" if pipeline == "drift-features" else ""
+            versus = f", {cpu / rates['default', uniform]:.3f}x the default's" if pipeline.endswith("-features") else ""
             print(
-                f"  {label:28s} {cpu:8.0f} | {wall:8.0f}   {cpu / floor_cpu:.2f}x the floor, "
+                f"  {label:34s} {cpu:8.0f} | {wall:8.0f}   {cpu / floor_cpu:.2f}x the floor, "
                 f"{steps / decisions:.1f} steps per decision{versus}"
             )
             if pipeline == "default" and uniform:

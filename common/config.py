@@ -91,7 +91,9 @@ class CandidateConfig:
     point around each of the nearest obstacles, a ring of free-space points); see common/candidates.py."""
     features: str = "exposure"
     """Feature schema: 'exposure' (the default: the SPEC's 16 plus predicted path and cover exposure, cone
-    margin, enemy facing, distance to goal) or 'paper' (the SPEC's 16); see common/features.py."""
+    margin, enemy facing, distance to goal), 'lookahead' (those 21 plus the predicted seconds seen and the
+    time of the straight route through the candidate to the goal, measured in docs/method.md) or 'paper'
+    (the SPEC's 16); see common/features.py."""
     feature_heading_spread: tuple[float, ...] = ()
     """exposure features: the enemy heading hypotheses path_seen and stay_seen predict with, in standard
     deviations of the world's heading drift, as the hiding tracker's `heading_spread` (then each is a mean
@@ -286,7 +288,7 @@ class ModelConfig:
     """Feature schema the network reads (common/features.py): its names fix the normalization. The learner
     sets it (and n_features) from the env its method trains in."""
     n_features: int = 21
-    """Per-candidate feature size: the schema's length (exposure 21, paper 16)."""
+    """Per-candidate feature size: the schema's length (exposure 21, lookahead 23, paper 16)."""
     history: int = 3
     """k: sequence length; must equal CandidateConfig.history."""
     d_model: int = 64
