@@ -45,8 +45,9 @@ FEATURE_TIMES = tuple(0.5 * j for j in range(1, 11))
 VIA_TIMES = tuple(0.5 * j for j in range(1, 31))
 """Prediction times (s) of via_seen: the 15 s the rollout oracle looks ahead."""
 VIA_SPREAD = (-1.0, 0.0, 1.0)
-"""Heading hypotheses of via_seen, in standard deviations of the drift: constant velocity alone overshoots
-by 15 s, and these priced better (docs/method.md)."""
+"""Heading hypotheses of via_seen, in standard deviations of the drift: after 15 s the drift's spread is
+about 44 degrees, which one constant-velocity track ignores; these three priced routes better
+(docs/method.md)."""
 #: cone_margin is clipped to +-this (m): farther from every sector than this is as safe as it gets.
 MARGIN_CLIP = 5.0
 
