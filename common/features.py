@@ -157,7 +157,6 @@ def exposure_features(
     if enemies.count == 0:
         out[:, 2] = MARGIN_CLIP
         return out
-    edges = occluders.edges if isinstance(occluders, Obstacles) else np.asarray(occluders, dtype=float)
     times = np.asarray(FEATURE_TIMES)
     rel = target - agent_pos
     dist = np.hypot(rel[:, 0], rel[:, 1])
@@ -168,9 +167,9 @@ def exposure_features(
     stay = np.repeat(target[:, None], len(times), axis=1)
     points = np.concatenate([path, stay])
     if hypotheses is None:
-        seen = predicted_seen(points, times, enemies, enemy_velocity, edges).astype(float)
+        seen = predicted_seen(points, times, enemies, enemy_velocity, occluders).astype(float)
     else:
-        seen = hypotheses.seen_chance(points, enemies, enemy_velocity, edges)
+        seen = hypotheses.seen_chance(points, enemies, enemy_velocity, occluders)
     on_way = (seen[:C] * moving).sum(axis=1)
     out[:, 0] = np.where(moving.any(axis=1), on_way / np.maximum(moving.sum(axis=1), 1), 0.0)
     out[:, 1] = seen[C:].mean(axis=1)
@@ -223,8 +222,7 @@ def via_features(
     out = np.zeros((len(d1), 2))
     out[:, 1] = arrive
     if enemies.count:
-        edges = occluders.edges if isinstance(occluders, Obstacles) else np.asarray(occluders, dtype=float)
-        seen = via.seen_chance(points, enemies, enemy_velocity, edges)
+        seen = via.seen_chance(points, enemies, enemy_velocity, occluders)
         out[:, 0] = (seen * (times[None] <= arrive[:, None])).sum(axis=1) * (times[1] - times[0])
     return out
 

@@ -152,7 +152,7 @@ def predicted_seen(
     times: np.ndarray,
     enemies: EnemyState,
     enemy_velocity: np.ndarray,
-    occluders: np.ndarray,
+    occluders: "np.ndarray | Obstacles",
 ) -> np.ndarray:
     """(K, T) bool: point (k, t) would be seen by an enemy moved on at constant velocity for times[t] seconds.
 
@@ -190,7 +190,7 @@ class HeadingHypotheses:
         return cls(float(dt), drift[steps - 1], walk[steps - 1])
 
     def seen_chance(
-        self, points: np.ndarray, enemies: EnemyState, enemy_velocity: np.ndarray, occluders: np.ndarray
+        self, points: np.ndarray, enemies: EnemyState, enemy_velocity: np.ndarray, occluders: "np.ndarray | Obstacles"
     ) -> np.ndarray:
         """(K, T): the chance over the tracks (equally likely) that any enemy sees point (k, t) at time t."""
         # Both the cone and the motion turn by the drift (in the world an enemy walks where it looks; a
@@ -210,7 +210,7 @@ def seen_by_tracks(
     headings: np.ndarray,
     apertures: np.ndarray,
     enemies: EnemyState,
-    occluders: np.ndarray,
+    occluders: "np.ndarray | Obstacles",
 ) -> np.ndarray:
     """(K, T, M) bool: point (k, t) would be seen by a sensor at tracks[t, m] (T, M, 2) looking along
     headings[t, m] ((T, M) or (1, M) for all times) with full aperture apertures[m] ((M,), or (1,) for all)
@@ -231,8 +231,8 @@ def _cos_half(apertures: np.ndarray, count: int) -> np.ndarray:
     return cos_half if len(cos_half) == count else np.full(count, cos_half[0])
 
 
-def _edge_array(occluders: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(occluders, dtype=float).reshape(-1, 2, 2)
+def _edge_array(occluders: "np.ndarray | Obstacles") -> np.ndarray:
+    return np.ascontiguousarray(_edges_of(occluders), dtype=float)
 
 
 # The compiled kernels below evaluate the sector-or-ring test and `segments_blocked`'s crossing test in the
