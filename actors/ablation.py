@@ -48,10 +48,16 @@ def constant_velocity_features(env: EnvConfig) -> EnvConfig:
     return _candidates(env, feature_heading_spread=())
 
 
+def exposure_features(env: EnvConfig) -> EnvConfig:
+    """The previous default's 21 features: the route's 15 s lookahead (`via_seen`, `via_time`) left out."""
+    return _candidates(env, features="exposure")
+
+
 def constant_velocity(env: EnvConfig) -> EnvConfig:
     """The hiding tracker and the features before heading hypotheses: enemies moved on at constant velocity,
-    exposure weight 12 (what checkpoints recorded before either option were trained with)."""
-    return _hiding(constant_velocity_features(env), heading_spread=(), w_exposure=12.0)
+    exposure weight 12, the exposure features (what checkpoints recorded before these options were trained
+    with)."""
+    return _hiding(constant_velocity_features(exposure_features(env)), heading_spread=(), w_exposure=12.0)
 
 
 COVER = {"generator": "cover", "max_candidates": 15}
@@ -60,13 +66,14 @@ ROWS: tuple[tuple[str, str, Callable[[EnvConfig], EnvConfig], str], ...] = (
     ("paper+hiding", "paper, with the hiding tracker", lambda e: dataclasses.replace(paper_env(e), tracker="hiding"), ""),
     ("paper+cover", "paper, with the cover candidates", lambda e: _candidates(paper_env(e), **COVER), ""),
     ("paper+H8", "paper, with H = 8", lambda e: _candidates(paper_env(e), decision_steps=8), ""),
-    ("default", "the default (hiding tracker with heading hypotheses, H = 8, exposure features, goal shaping; the paper's candidates)", lambda e: e, "haven"),
+    ("default", "the default (hiding tracker with heading hypotheses, H = 8, lookahead features, goal shaping; the paper's candidates)", lambda e: e, "haven"),
+    ("default-exposure", "default, with the exposure features (no route lookahead: the previous default)", exposure_features, "haven"),
     ("default-pf", "default, with the potential field", lambda e: dataclasses.replace(e, tracker="pf"), ""),
     ("default-H20", "default, with H = 20", lambda e: _candidates(e, decision_steps=20), ""),
     ("default+cover", "default, with the cover candidates (C = 15)", lambda e: _candidates(e, **COVER), "haven"),
     ("default+wait", "default, with a wait candidate (for H steps the tracker holds where the agent is, moving only to leave a cone)", lambda e: _candidates(e, wait=True), "haven"),
-    ("default+drift-features", "default, with path_seen and stay_seen predicted along the tracker's heading hypotheses (feature_heading_spread -1 0 1)", lambda e: _candidates(e, feature_heading_spread=(-1.0, 0.0, 1.0)), "haven"),
-    ("default-cv", "default, the hiding tracker at constant velocity (no heading hypotheses, exposure weight 12: the previous default)", constant_velocity, "haven"),
+    ("default-exposure+drift-features", "default-exposure, with path_seen and stay_seen predicted along the tracker's heading hypotheses (feature_heading_spread -1 0 1)", lambda e: _candidates(exposure_features(e), feature_heading_spread=(-1.0, 0.0, 1.0)), "haven"),
+    ("default-cv", "default, the hiding tracker at constant velocity (no heading hypotheses, exposure weight 12, the exposure features: an earlier default)", constant_velocity, "haven"),
     ("default-cv-H20", "default-cv, with H = 20", lambda e: _candidates(constant_velocity(e), decision_steps=20), ""),
     ("default-cv+cover", "default-cv, with the cover candidates (C = 15)", lambda e: _candidates(constant_velocity(e), **COVER), "haven"),
     ("default-cv+exposed6", "default-cv, exposure and contact penalties x3 (w_exposed 6, w_collision 15)", lambda e: _reward(constant_velocity(e), w_exposed=6.0, w_collision=15.0), "haven"),
@@ -124,9 +131,11 @@ def run(cfg: AblationConfig) -> list[tuple[str, str, dict[str, MethodSummary]]]:
     results = []
     for name, description, make_env, method in rows:
         env = make_env(EnvConfig())
-        # Neither goal nor the oracle reads the reward or the features' predictions, so rows that differ only
-        # in those or in training options share one measurement of the two.
-        acting = dataclasses.replace(constant_velocity_features(env), reward=EnvConfig().reward)
+        # Neither goal nor the oracle reads the reward or the features, so rows that differ only in those or
+        # in training options share one measurement of the two.
+        acting = dataclasses.replace(
+            _candidates(env, features=EnvConfig().candidates.features, feature_heading_spread=()), reward=EnvConfig().reward
+        )
         same = next((found for pipeline, found in measured if pipeline == acting), None)
         methods = ([] if same else ["goal", "oracle"]) + ([method] if name in trained else [])
         by_method = dict(same or {})

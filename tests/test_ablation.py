@@ -6,7 +6,7 @@ import dataclasses
 
 import pytest
 
-from actors.ablation import ROWS, AblationConfig, _candidates, _check_pipeline, constant_velocity, run, summary
+from actors.ablation import ROWS, AblationConfig, _candidates, _check_pipeline, constant_velocity, exposure_features, run, summary
 from common.checkpoint import save_checkpoint
 from common.config import ConfigError, EnvConfig, ModelConfig, paper_env
 from common.features import feature_names
@@ -25,20 +25,23 @@ def test_rows_change_one_thing_each_against_their_anchor():
     assert envs["default-pf"].tracker == "pf" and envs["default-pf"].candidates == default.candidates
     assert envs["default-H20"].candidates.decision_steps == 20
     assert envs["default+cover"] == _candidates(default, generator="cover", max_candidates=15)
-    drift = envs["default+drift-features"]
+    exposure = envs["default-exposure"]
+    assert (default.candidates.features, exposure.candidates.features) == ("lookahead", "exposure")
+    assert _candidates(exposure, features="lookahead") == default, "only the feature schema differs"
+    drift = envs["default-exposure+drift-features"]
     assert drift.candidates.feature_heading_spread == drift.hiding.heading_spread == (-1.0, 0.0, 1.0)
-    assert _candidates(drift, feature_heading_spread=()) == default, "only the features' prediction differs"
+    assert _candidates(drift, feature_heading_spread=()) == exposure, "only the features' prediction differs"
     cv = envs["default-cv"]
     assert (cv.hiding.heading_spread, cv.hiding.w_exposure) == ((), 12.0) and default.hiding.heading_spread
-    assert dataclasses.replace(cv, hiding=default.hiding) == default, "only the tracker's prediction differs"
-    assert envs["default-cv-H20"] == dataclasses.replace(cv, candidates=envs["default-H20"].candidates)
+    assert dataclasses.replace(cv, hiding=default.hiding) == exposure, "only the tracker's prediction differs"
+    assert envs["default-cv-H20"] == _candidates(cv, decision_steps=20)
     assert envs["default-cv+cover"].candidates.generator == "cover" and envs["default-cv+cover"].hiding == cv.hiding
     assert envs["default-cv+exposed6"].reward.w_exposed == 6.0 and envs["default-cv+exposed6"].hiding == cv.hiding
     assert envs["default-cv+3step"] == envs["default-cv+dqfd"] == cv  # training options: same pipeline, other networks
 
 
 def test_a_checkpoint_recorded_before_heading_hypotheses_belongs_to_the_constant_velocity_rows(tmp_path):
-    record = pipeline_record(EnvConfig())
+    record = pipeline_record(exposure_features(EnvConfig()))
     record["hiding"] = {k: v for k, v in record["hiding"].items() if k != "heading_spread"} | {"w_exposure": 12.0}
     old = tmp_path / "old.pt"
     save_checkpoint(old, {"dqn": {}, "pipeline": record})
@@ -48,12 +51,15 @@ def test_a_checkpoint_recorded_before_heading_hypotheses_belongs_to_the_constant
 
 
 def test_a_tiny_ablation_runs_real_evaluations_and_tabulates_them(tmp_path):
-    cfg = AblationConfig(out=str(tmp_path), maps=(0, 1), episodes=1, rows=("paper", "default"), workers=1, oracle_lookahead=4)
+    rows = ("paper", "default", "default-exposure")
+    cfg = AblationConfig(out=str(tmp_path), maps=(0, 1), episodes=1, rows=rows, workers=1, oracle_lookahead=4)
     results = run(cfg)
-    assert [name for name, _, _ in results] == ["paper", "default"]
+    assert [name for name, _, _ in results] == list(rows)
     for name, _, by_method in results:
         assert set(by_method) == {"goal", "oracle"}
-        assert (tmp_path / name / "episodes-oracle.csv").exists()
+    assert (tmp_path / "default" / "episodes-oracle.csv").exists()
+    # Neither goal nor the oracle reads the features: the two schemas' rows share one measurement.
+    assert not (tmp_path / "default-exposure").exists() and results[1][2] == results[2][2]
     table = summary(cfg, results)
     assert "| paper |" in table and "| default |" in table and "uses the simulator" in table
     with pytest.raises(ConfigError, match="unknown ablation rows"):

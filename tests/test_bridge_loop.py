@@ -219,7 +219,7 @@ def test_dtqn_selector_reports_unusable_weights(tmp_path) -> None:
         make_selector(BridgeConfig(selector="dtqn"))
     with pytest.raises(CheckpointError, match="no checkpoint"):
         make_selector(BridgeConfig(selector="dtqn", checkpoint=str(tmp_path / "missing.pt")))
-    # A network that reads the paper's 16 features, recorded with the default pipeline (21 features).
+    # A network that reads the paper's 16 features, recorded with the default pipeline (23 features).
     model_cfg = ModelConfig(features="paper", n_features=16)
     path = tmp_path / "mismatch.pt"
     record = pipeline_record(EnvConfig())

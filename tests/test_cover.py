@@ -460,7 +460,7 @@ def test_prev_action_names_the_slot_of_the_same_candidate_after_a_re_sort():
 def test_a_pipeline_record_round_trips_and_guards_its_feature_names():
     env = EnvConfig()
     record = pipeline_record(env)
-    assert record["feature_names"] == list(EXPOSURE_FEATURE_NAMES)
+    assert record["feature_names"] == list(LOOKAHEAD_FEATURE_NAMES)
     other_world = dataclasses.replace(env, world=dataclasses.replace(env.world, n_enemies=(7, 7)))
     back = env_from_record(record, other_world)
     assert back.world.n_enemies == (7, 7) and back.candidates == env.candidates and back.tracker == "hiding"
@@ -487,4 +487,4 @@ def test_paper_configuration_is_sections_two_and_three():
     obs, _ = HavenNavEnv(paper).reset(options={"map_seed": 0, "episode_seed": 0})
     assert obs["obs"].shape == (9, 3, 16)
     obs, _ = HavenNavEnv().reset(options={"map_seed": 0, "episode_seed": 0})
-    assert obs["obs"].shape == (9, 3, 21)
+    assert obs["obs"].shape == (9, 3, 23)

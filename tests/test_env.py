@@ -55,7 +55,7 @@ def test_observations_and_reset_options():
     env = HavenNavEnv()
     obs, info = env.reset(options=OPTIONS)
     assert env.observation_space.contains(obs)
-    assert obs["obs"].shape == (9, 3, 21) and obs["obs"].dtype == np.float32
+    assert obs["obs"].shape == (9, 3, 23) and obs["obs"].dtype == np.float32
     assert HavenNavEnv(PAPER).reset(options=OPTIONS)[0]["obs"].shape == (9, 3, 16)
     assert info["map_seed"] == 3 and info["episode_seed"] == 1 and info["prev_action"] is None
     np.testing.assert_array_equal(info["action_mask"], obs["obs_mask"].astype(bool))
@@ -198,7 +198,7 @@ def test_waiting_lasts_h_steps_and_stays_near_where_it_began():
     waited = still = 0
     for map_seed in range(3):
         obs, info = env.reset(options={"map_seed": map_seed, "episode_seed": 0})
-        assert obs["obs"].shape == (9, 3, 21)
+        assert obs["obs"].shape == (9, 3, 23)
         for _ in range(3):
             if not info["action_mask"][1]:
                 break

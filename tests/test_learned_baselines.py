@@ -47,7 +47,7 @@ from common.config import (
     WorldConfig,
     paper_env,
 )
-from common.features import NO_ENEMY_DISTANCE, N_FEATURES
+from common.features import NO_ENEMY_DISTANCE, N_FEATURES, feature_names
 from common.geometry import EnemyState, Obstacles, box_edges
 from common.link import LocalLink
 from common.lstm_model import HEADING_DIRECTIONS, EnCoMPNetConfig, EnCoMPQNetwork, LSTMQNetwork, heading_bin
@@ -288,7 +288,8 @@ def test_lstm_policy_replays_the_training_env_greedy_episode_exactly():
 
 
 def test_lstm_mpc_policy_tracks_its_subgoals_with_mppi():
-    policy = LSTMMPCPolicy(model=fresh_lstm(3, seed=6, features="exposure", n_features=21), n_samples=16)
+    schema = EnvConfig().candidates.features  # the default pipeline's
+    policy = LSTMMPCPolicy(model=fresh_lstm(3, seed=6, features=schema, n_features=len(feature_names(schema))), n_samples=16)
     metrics = run_episode(policy, True, EnvConfig(world=WorldConfig(max_steps=40)), 4, 0)
     assert metrics["steps"] > 0 and metrics["decisions"] >= 1
     assert policy.tracker._world is not None, "the MPPI tracker never drove"
