@@ -48,7 +48,7 @@ from actors.bridge.sim_robot import SimRobot, SimRobotConfig, drive_in_process, 
 from actors.bridge.zenoh_io import Bridge  # noqa: E402
 from actors.env import HavenNavEnv  # noqa: E402
 from actors.policies.haven import HavenPolicy  # noqa: E402
-from actors.rollout import run_episode  # noqa: E402
+from actors.rollout import policy_env, run_episode  # noqa: E402
 from common.checkpoint import save_checkpoint  # noqa: E402
 from common.config import EnvConfig, ModelConfig  # noqa: E402
 from common.model import DTQN, model_to_dict  # noqa: E402
@@ -95,7 +95,7 @@ def loop_time(maps: list[int], episode_seed: int, checkpoint: str, robot: SimRob
     policy = HavenPolicy(checkpoint=checkpoint)
     steps, seconds = 0, 0.0
     for map_seed in maps:
-        env = HavenNavEnv(EnvConfig())
+        env = HavenNavEnv(policy_env(policy, EnvConfig()))  # the checkpoint's pipeline, as the bridge builds it
         obs, info = env.reset(options={"map_seed": map_seed, "episode_seed": episode_seed})
         done = False
         while not done:
