@@ -150,8 +150,9 @@ def run(cfg: LearnerConfig, stop: threading.Event) -> Learner:
         learner = Learner(cfg, link, run_dir)
         if cfg.resume:
             learner.restore()
-        # Only now is the run sure to start: its record, log and metrics are written from here on.
-        write_run_record(run_dir, to_dict(cfg), "learner")
+        # Only now is the run sure to start: its record, log and metrics are written from here on. The record
+        # holds the learner's config, whose model has the schema and width of the env it trains in.
+        write_run_record(run_dir, to_dict(learner.cfg), "learner")
         if cfg.log_transitions:
             from learner.log import McapRecorder
 

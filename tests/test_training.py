@@ -4,6 +4,7 @@ MCAP log and checkpoints of a run, resume."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import socket
 import threading
 import time
@@ -130,6 +131,18 @@ def test_serial_run_writes_checkpoint_log_metrics_and_resumes(tmp_path):
     assert resumed.dqn.updates == 45
     assert resumed.weights_version > first.weights_version
     assert resumed.replay.sample_calls >= first.replay.sample_calls
+
+
+def test_run_record_names_the_model_the_run_trains(tmp_path):
+    """The model's schema follows the env's; the record says which one was trained, not the flag's default."""
+    cfg = small_config(tmp_path, serial=True, max_updates=2)
+    env = dataclasses.replace(cfg.actor.env, candidates=dataclasses.replace(cfg.actor.env.candidates, features="exposure"))
+    cfg = dataclasses.replace(cfg, actor=dataclasses.replace(cfg.actor, env=env))
+    assert cfg.model.features != "exposure"
+    run(cfg, threading.Event())
+    recorded = json.loads((tmp_path / "run-learner.json").read_text())["config"]["model"]
+    trained = load_dtqn(tmp_path / "checkpoint.pt").cfg
+    assert (recorded["features"], recorded["n_features"]) == (trained.features, trained.n_features) == ("exposure", 21)
 
 
 def test_serial_run_stops_at_its_episode_budget(tmp_path):
