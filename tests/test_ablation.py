@@ -6,7 +6,7 @@ import dataclasses
 
 import pytest
 
-from actors.ablation import ROWS, AblationConfig, _candidates, _check_pipeline, constant_velocity, exposure_features, run, summary
+from actors.ablation import ROWS, AblationConfig, _candidates, _check_pipeline, _reward, constant_velocity, exposure_features, run, summary
 from common.checkpoint import save_checkpoint
 from common.config import ConfigError, EnvConfig, ModelConfig, paper_env
 from common.features import feature_names
@@ -25,6 +25,7 @@ def test_rows_change_one_thing_each_against_their_anchor():
     assert envs["default-pf"].tracker == "pf" and envs["default-pf"].candidates == default.candidates
     assert envs["default-H20"].candidates.decision_steps == 20
     assert envs["default+cover"] == _candidates(default, generator="cover", max_candidates=15)
+    assert envs["default+exposed6"] == _reward(default, w_exposed=6.0, w_collision=15.0)
     exposure = envs["default-exposure"]
     assert (default.candidates.features, exposure.candidates.features) == ("lookahead", "exposure")
     assert _candidates(exposure, features="lookahead") == default, "only the feature schema differs"
