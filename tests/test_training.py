@@ -254,6 +254,7 @@ def test_epsilon_schedules():
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)  # 800 serial updates plus 144 evaluation episodes: past the 300 s hang guard on a loaded 2-core machine
 def test_short_training_beats_the_untrained_policy(tmp_path):
     """Serial training of the paper's configuration (`haven-paper`: obstacle candidates, the 16 features,
     the paper's reward, the potential field; the Double-DQN learner with a faster target copy) on easy maps

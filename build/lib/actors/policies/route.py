@@ -1,0 +1,39 @@
+"""Route: a hand-written selector that reads the lookahead features (common/features.py) and takes the
+candidate whose straight route to the goal is cheapest, via_seen + w_time * via_time, the rollout oracle's
+cost (SPEC section 8) predicted from what the robot knows instead of simulated. Deployable; it is the
+reference for what a learned selector over the same features adds (docs/method.md)."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from common.config import EnvConfig
+from common.features import LOOKAHEAD_FEATURE_NAMES
+
+VIA_SEEN, VIA_TIME = LOOKAHEAD_FEATURE_NAMES.index("via_seen"), LOOKAHEAD_FEATURE_NAMES.index("via_time")
+
+
+class RoutePolicy:
+    def __init__(self, w_time: float = 0.1):
+        """
+        Args:
+            w_time: weight of the route's time to the goal (s) against its predicted seconds seen.
+        """
+        if not w_time >= 0:
+            raise ValueError(f"need w_time >= 0, got {w_time}")
+        self.w_time = w_time
+
+    def env_config(self, base: EnvConfig) -> EnvConfig:
+        """`base`'s pipeline with the lookahead features."""
+        return dataclasses.replace(base, candidates=dataclasses.replace(base.candidates, features="lookahead"))
+
+    def reset(self) -> None:
+        pass
+
+    def select(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> int:
+        now = obs["obs"][:, -1]
+        cost = np.where(obs["obs_mask"].astype(bool), now[:, VIA_SEEN] + self.w_time * now[:, VIA_TIME], np.inf)
+        return int(np.argmin(cost))

@@ -1,0 +1,70 @@
+"""Demonstrations for the learner (DQfD): a fixed set of expert transitions, sampled uniformly beside the replay.
+
+The file (common/demo_file.py) is checked whole before training starts: the fields, shapes and dtypes the
+learner stores, the pipeline the learner trains in, finite features and rewards, and an expert action that
+is a valid candidate. A file that fails any check is refused with what is wrong; it is never partly used.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from common.demo_file import DemoFileError, read_demo_file
+
+FieldSpec = Mapping[str, tuple[tuple[int, ...], np.dtype]]
+
+
+def _json_equal(a: Any, b: Any) -> bool:
+    return json.loads(json.dumps(a)) == json.loads(json.dumps(b))
+
+
+class Demonstrations:
+    """Expert transitions in the learner's replay layout, and a seeded uniform sampler over them."""
+
+    def __init__(self, path: str | Path, fields: FieldSpec, pipeline: Mapping[str, Any], seed: int) -> None:
+        """Load and check ``path`` against the learner's replay ``fields`` and its ``pipeline`` record."""
+        self.path = Path(path)
+        self.meta, arrays = read_demo_file(self.path)
+        if not _json_equal(self.meta.get("pipeline"), pipeline):
+            raise DemoFileError(
+                f"{self.path} was recorded in another pipeline than the one this run trains in; record it with "
+                "the same --actor.policy and --actor.env options (python -m actors.demos)"
+            )
+        self.items = self._check_items(arrays, fields)
+        self.rng = np.random.default_rng([seed, 0xDE405])
+
+    def _check_items(self, arrays: dict[str, np.ndarray], fields: FieldSpec) -> dict[str, np.ndarray]:
+        items = {}
+        for name, (shape, dtype) in fields.items():
+            if name not in arrays:
+                raise DemoFileError(f"{self.path}: no {f'item/{name}'!r} array")
+            a = arrays[name]
+            if a.dtype != np.dtype(dtype) or a.shape[1:] != tuple(shape):
+                raise DemoFileError(
+                    f"{self.path}: {name} is {a.dtype}{list(a.shape[1:])} per transition, the learner stores "
+                    f"{np.dtype(dtype)}{list(shape)}"
+                )
+            items[name] = a
+        sizes = {len(a) for a in items.values()}
+        if len(sizes) != 1 or not sizes.pop():
+            raise DemoFileError(f"{self.path}: the item arrays are empty or of different lengths")
+        for name, a in items.items():
+            if a.dtype.kind == "f" and not np.isfinite(a).all():
+                raise DemoFileError(f"{self.path}: {name} holds NaN or inf")
+        action, mask = items["action"], items["obs_mask"]
+        if ((action < 0) | (action >= mask.shape[1])).any() or not mask[np.arange(len(action)), action].all():
+            raise DemoFileError(f"{self.path}: an expert action is not a valid candidate of its decision")
+        return items
+
+    def __len__(self) -> int:
+        return len(self.items["action"])
+
+    def sample(self, n: int) -> dict[str, np.ndarray]:
+        """``n`` transitions drawn uniformly with replacement."""
+        rows = self.rng.integers(len(self), size=n)
+        return {name: a[rows] for name, a in self.items.items()}
