@@ -1,7 +1,0 @@
-"""``python -m actors.evaluate`` (see :mod:`actors.evaluate`)."""
-
-import sys
-
-from actors.evaluate.protocol import main
-
-sys.exit(main())
