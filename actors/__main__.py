@@ -19,14 +19,15 @@ from actors.policies import is_subgoal_policy, make_policy
 from actors.rollout import run_episode
 from common.config import LEARNED_METHODS, ActorConfig, ConfigError, parse_cli
 from common.files import check_writable_file
+from common.interrupt import interrupts
 
 INTERRUPTED_EXIT = 130
-"""Exit code after Ctrl-C (128 + SIGINT), as a shell reports it."""
+"""Exit code after Ctrl-C or SIGTERM (128 + SIGINT, as a shell reports a Ctrl-C)."""
 
 
 def run_local(cfg: ActorConfig) -> int:
     """Run cfg.episodes episodes of cfg.policy, printing a line per episode and a summary (also of the
-    episodes finished before a Ctrl-C). Returns the exit code."""
+    episodes finished before a Ctrl-C or SIGTERM). Returns the exit code."""
     if cfg.render:
         check_writable_file(cfg.render, "--render")
     subgoal = is_subgoal_policy(cfg.policy)
@@ -38,19 +39,21 @@ def run_local(cfg: ActorConfig) -> int:
     results = []
     start = time.perf_counter()
     try:
-        for i in range(cfg.episodes):
-            map_seed = cfg.map_seed_start + i
-            render, video = (cfg.render or None, cfg.render_video or None) if i == 0 else (None, None)
-            m = run_episode(policy, subgoal, cfg.env, map_seed, cfg.episode_seed, render, video)
-            results.append(m)
-            elapsed = time.perf_counter() - start
-            eta = elapsed / (i + 1) * (cfg.episodes - i - 1)
-            print(
-                f"[{i + 1}/{cfg.episodes}] map {map_seed}: success {m['success']:.0f} collision {m['collision']:.0f} "
-                f"path {m['path_length']:.1f} m exposure {m['exposure']:.2f} s clearance {m['min_clearance']:.2f} m "
-                f"| {sum(r['steps'] for r in results) / elapsed:.0f} steps/s, ETA {eta:.0f} s",
-                flush=True,
-            )
+        with interrupts() as interrupted:
+            for i in range(cfg.episodes):
+                interrupted.check()
+                map_seed = cfg.map_seed_start + i
+                render, video = (cfg.render or None, cfg.render_video or None) if i == 0 else (None, None)
+                m = run_episode(policy, subgoal, cfg.env, map_seed, cfg.episode_seed, render, video)
+                results.append(m)
+                elapsed = time.perf_counter() - start
+                eta = elapsed / (i + 1) * (cfg.episodes - i - 1)
+                print(
+                    f"[{i + 1}/{cfg.episodes}] map {map_seed}: success {m['success']:.0f} collision {m['collision']:.0f} "
+                    f"path {m['path_length']:.1f} m exposure {m['exposure']:.2f} s clearance {m['min_clearance']:.2f} m "
+                    f"| {sum(r['steps'] for r in results) / elapsed:.0f} steps/s, ETA {eta:.0f} s",
+                    flush=True,
+                )
     except KeyboardInterrupt:
         print(f"interrupted after {len(results)} of {cfg.episodes} episodes", file=sys.stderr)
         if results:

@@ -6,6 +6,7 @@ process where only the message does, on real files and real Zenoh sessions on 12
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import json
 import signal
@@ -13,6 +14,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -204,6 +206,33 @@ def test_ctrl_c_during_a_local_run_prints_the_finished_episodes_and_exits_130() 
     assert "Traceback" not in err and "interrupted after" in err
     summary = [line for line in out.splitlines() if line.startswith("pf-fov: ")]
     assert len(summary) == 1 and int(summary[0].split()[1]) >= 2
+
+
+@pytest.mark.parametrize("workers", ["1", "2"])  # episodes in this process, or in a pool of workers
+def test_sigterm_stops_an_evaluation_as_ctrl_c_does_and_keeps_its_episodes(tmp_path: Path, workers: str) -> None:
+    """A batch script's or service manager's stop: exit 130 with the one-line message, no traceback from
+    the workers, and the episodes finished before it still in the results file."""
+    out_dir = tmp_path / "eval"
+    episodes = out_dir / "episodes-goal.csv"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "actors", "eval", "--methods", "goal", "--maps", "0", "50", "--episodes", "2",
+         "--workers", workers, "--no-progress", "--gallery-maps", "--out", str(out_dir)],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + EXIT_TIMEOUT_S
+        while not (episodes.exists() and len(episodes.read_text().splitlines()) >= 2):  # a header and a row
+            assert proc.poll() is None and time.monotonic() < deadline, "no episode finished"
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=EXIT_TIMEOUT_S)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "interrupted: finished episodes are saved" in err
+    with episodes.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert 1 <= len(rows) < 100 and all(row["method"] == "goal" for row in rows)
 
 
 # -- 3. training is explicit ---------------------------------------------------------------------------

@@ -23,6 +23,7 @@ from actors.evaluate.stats import MethodSummary, MetricSummary, regret_to_oracle
 from actors.evaluate.tables import Reference, load_reference, summary_csv, summary_latex, summary_markdown
 from actors.evaluate.workers import MethodSpec, Task, build_methods, run_tasks
 from common.config import ConfigError, parse_cli, to_dict
+from common.interrupt import interrupts
 from common.runinfo import atomic_write_text, git_revision, write_run_record
 
 T = TypeVar("T")
@@ -142,18 +143,18 @@ def _evaluate_locked(
     progress = Progress(len(tasks) + len(renders), cfg.progress)
     start = time.perf_counter()
     try:
-        for task, row, error in run_tasks(specs, policies, tasks + renders, cfg.workers):
-            progress.advance()
-            if error:
-                failed[task.method] += 1
-                with (out / f"errors-{task.method}.log").open("a") as log:
-                    log.write(f"map {task.map_seed} episode {task.episode_seed}:\n{error}\n")
-                continue
-            if task.render:
-                continue
-            writers[task.method].append(row)
-            loaded[task.method].rows.append(row)
-            ran[task.method] += 1
+        with interrupts() as interrupted:
+            for task, row, error in run_tasks(specs, policies, tasks + renders, cfg.workers):
+                progress.advance()
+                if error:
+                    failed[task.method] += 1
+                    with (out / f"errors-{task.method}.log").open("a") as log:
+                        log.write(f"map {task.map_seed} episode {task.episode_seed}:\n{error}\n")
+                elif not task.render:
+                    writers[task.method].append(row)
+                    loaded[task.method].rows.append(row)
+                    ran[task.method] += 1
+                interrupted.check()  # after the row is kept; with one worker the episodes run in this process
     finally:
         progress.close()
         for w in writers.values():
@@ -210,10 +211,13 @@ def write_outputs(
 
 def _run_command(cls: type[T], argv: list[str] | None, description: str, run: Callable[[T], Any]) -> tuple[T, Any] | int:
     """Parse ``cls`` from ``argv`` and ``run`` it: (config, result), or the exit code after a one-line
-    message: 2 on a bad configuration, 130 on Ctrl-C (finished episodes are kept)."""
+    message: 2 on a bad configuration, 130 on Ctrl-C or SIGTERM (finished episodes are kept)."""
+    # SIGTERM (a service manager's or a batch script's stop) ends the run as Ctrl-C does; by default it
+    # would kill this process alone and leave the workers writing into a closed pipe.
     try:
-        cfg = parse_cli(cls, sys.argv[1:] if argv is None else argv, description)
-        return cfg, run(cfg)
+        with interrupts():
+            cfg = parse_cli(cls, sys.argv[1:] if argv is None else argv, description)
+            return cfg, run(cfg)
     except (ConfigError, ResultsFileError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
