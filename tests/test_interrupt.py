@@ -26,6 +26,15 @@ def _space_whose_step_signals(sig: int) -> pymunk.Space:
     return space
 
 
+@pytest.fixture(autouse=True)
+def sigint_as_in_a_terminal():
+    """Python's own SIGINT handler, as in a terminal: a shell's background job (CI run under nohup, say)
+    starts with SIGINT ignored, which `interrupts()` leaves alone (tested below)."""
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, before)
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_inside_a_pymunk_callback_is_kept_for_the_next_check(sig: int, capfd) -> None:
     before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -50,3 +59,13 @@ def test_without_a_signal_check_does_nothing() -> None:
     with interrupts() as interrupted:
         interrupted.check()
     assert not interrupted.received
+
+
+def test_a_sigint_the_process_ignores_stays_ignored() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    with interrupts() as interrupted:
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        os.kill(os.getpid(), signal.SIGINT)
+        interrupted.check()
+    assert not interrupted.received
+    assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
