@@ -14,6 +14,9 @@
   (docs/method.md): `via_seen`, the expected seconds seen within the next `VIA_TIMES` going straight toward the
   candidate at the speed cap for one decision period (or until there), then straight to the goal, with the
   enemies on the heading hypotheses `VIA_SPREAD`; `via_time`, that route's time to the goal (s).
+- `detour`: the lookahead schema with the route's second leg around the obstacles (the shortest path that
+  keeps `DETOUR_CLEARANCE` off their corners) instead of through them, where a straight line is hidden and
+  short for nothing.
 
 Pure functions of what the robot knows (its pose, the goal, obstacle polygons, enemy states), shared by the
 2D actors and the 3D bridge so both feed the DTQN the same numbers.
@@ -38,6 +41,7 @@ EXPOSURE_FEATURE_NAMES = FEATURE_NAMES + ("path_seen", "stay_seen", "cone_margin
 LOOKAHEAD_FEATURE_NAMES = EXPOSURE_FEATURE_NAMES + ("via_seen", "via_time")
 FEATURE_SCHEMAS: dict[str, tuple[str, ...]] = {
     "paper": FEATURE_NAMES, "exposure": EXPOSURE_FEATURE_NAMES, "lookahead": LOOKAHEAD_FEATURE_NAMES,
+    "detour": LOOKAHEAD_FEATURE_NAMES,
 }
 """Feature names by schema name; a checkpoint records its schema's name and names."""
 FEATURE_TIMES = tuple(0.5 * j for j in range(1, 11))
@@ -48,6 +52,8 @@ VIA_SPREAD = (-1.0, 0.0, 1.0)
 """Heading hypotheses of via_seen, in standard deviations of the drift: after 15 s the drift's spread is
 about 44 degrees, which one constant-velocity track ignores; these three priced routes better
 (docs/method.md)."""
+DETOUR_CLEARANCE = 0.5
+"""How far (m) the detour schema's routes keep off the obstacles' corners: the agent's radius and 0.2 m."""
 #: cone_margin is clipped to +-this (m): farther from every sector than this is as safe as it gets.
 MARGIN_CLIP = 5.0
 
@@ -129,10 +135,15 @@ def candidate_features(
         if enemy_velocity is None:
             raise ValueError(f"the {schema!r} feature schema needs enemy_velocity")
         parts = [f, exposure_features(agent_pos, goal, cands, enemies, enemy_velocity, occluders, v_max, hypotheses)]
-        if schema == "lookahead":
+        if schema in ("lookahead", "detour"):
             if leg_seconds is None or via is None:
-                raise ValueError("the 'lookahead' feature schema needs leg_seconds and via")
-            parts.append(via_features(agent_pos, goal, cands, enemies, enemy_velocity, occluders, v_max, leg_seconds, via))
+                raise ValueError(f"the {schema!r} feature schema needs leg_seconds and via")
+            detour = schema == "detour"
+            if detour and not isinstance(occluders, Obstacles):
+                raise ValueError("the 'detour' feature schema needs the obstacles as an Obstacles, not their edges")
+            parts.append(
+                via_features(agent_pos, goal, cands, enemies, enemy_velocity, occluders, v_max, leg_seconds, via, detour)
+            )
         f = np.concatenate(parts, axis=1)
     f[~present] = 0.0
     return f.astype(np.float32)
@@ -202,9 +213,11 @@ def via_features(
     v_max: float,
     leg_seconds: float,
     via: HeadingHypotheses,
+    detour: bool = False,
 ) -> np.ndarray:
     """(C, 2) via_seen and via_time (see the module docstring): the route heads for each candidate's approach
-    point for at most `leg_seconds`, then for the goal; only the times before it arrives count."""
+    point for at most `leg_seconds`, then for the goal, straight or (`detour`, `occluders` an `Obstacles`)
+    around the obstacles; only the times before it arrives count."""
     times = np.asarray(VIA_TIMES)
     p = np.asarray(agent_pos, dtype=float)
     g = np.asarray(goal, dtype=float)
@@ -212,12 +225,15 @@ def via_features(
     d1 = np.hypot(rel[:, 0], rel[:, 1])
     t1 = np.minimum(leg_seconds, d1 / v_max)
     turn = p + rel * (v_max * t1 / np.maximum(d1, 1e-9))[:, None]  # where the route turns for the goal
-    rest = g - turn
-    d2 = np.hypot(rest[:, 0], rest[:, 1])
-    arrive = t1 + d2 / v_max
     first = p + rel[:, None] * (v_max * np.minimum(times[None], t1[:, None]) / np.maximum(d1, 1e-9)[:, None])[..., None]
-    along = np.clip(v_max * (times[None] - t1[:, None]), 0.0, d2[:, None]) / np.maximum(d2, 1e-9)[:, None]
-    second = turn[:, None] + along[..., None] * rest[:, None]
+    walked = v_max * np.maximum(times[None] - t1[:, None], 0.0)  # (C, T) metres along the second leg
+    if detour:
+        second, d2 = _along_routes(occluders.routes_to(turn, g, DETOUR_CLEARANCE), walked)
+    else:
+        rest = g - turn
+        d2 = np.hypot(rest[:, 0], rest[:, 1])
+        second = turn[:, None] + (np.minimum(walked, d2[:, None]) / np.maximum(d2, 1e-9)[:, None])[..., None] * rest[:, None]
+    arrive = t1 + d2 / v_max
     points = np.where((times[None] <= t1[:, None])[..., None], first, second)  # (C, T, 2)
     out = np.zeros((len(d1), 2))
     out[:, 1] = arrive
@@ -225,6 +241,18 @@ def via_features(
         seen = via.seen_chance(points, enemies, enemy_velocity, occluders)
         out[:, 0] = (seen * (times[None] <= arrive[:, None])).sum(axis=1) * (times[1] - times[0])
     return out
+
+
+def _along_routes(routes: list[np.ndarray], walked: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """((C, T, 2), (C,)): the point `walked[c, t]` metres along polyline c (held at its end), and each length."""
+    points = np.empty((*walked.shape, 2))
+    lengths = np.empty(len(routes))
+    for c, route in enumerate(routes):
+        at = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(route, axis=0).T))])
+        lengths[c] = at[-1]
+        points[c, :, 0] = np.interp(walked[c], at, route[:, 0])
+        points[c, :, 1] = np.interp(walked[c], at, route[:, 1])
+    return points, lengths
 
 
 class History:

@@ -500,6 +500,7 @@ class Obstacles:
             self._index[shape] = i
         self._filter = pymunk.ShapeFilter()
         self._around: dict[tuple[int, float], np.ndarray] = {}
+        self._route_graphs: dict[tuple[float, float, float], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     def __len__(self) -> int:
         return len(self.polygons)
@@ -624,3 +625,81 @@ class Obstacles:
         _, dist = self.nearest(points)
         d = dist.min(axis=1)
         return np.where(self.inside(points).any(axis=1), -d, d)
+
+    def routes_to(self, starts: np.ndarray, goal: np.ndarray, clearance: float) -> list[np.ndarray]:
+        """The shortest path from each start to `goal` that keeps `clearance` off every obstacle's corners, as a
+        polyline (start, ..., goal) per start: a visibility graph over the corners pushed out by `clearance`.
+        A start inside an obstacle leaves it straight (that obstacle's edges do not block its first leg); a
+        start with no corner in sight goes straight to the goal."""
+        starts = np.asarray(starts, dtype=float).reshape(-1, 2)
+        goal = np.asarray(goal, dtype=float).reshape(2)
+        if not self.polygons:
+            return [np.stack([s, goal]) for s in starts]
+        nodes, to_goal, next_hop = self._route_graph(goal, clearance)
+        blocked = segments_blocked(np.repeat(starts[:, None], len(nodes), 1), np.broadcast_to(nodes, (len(starts), *nodes.shape)), self.edges)
+        for i, inside in enumerate(self.inside(starts)):
+            if inside.any():
+                free = self.edges[~inside[self._owner]]
+                blocked[i] = segments_blocked(np.repeat(starts[i : i + 1], len(nodes), 0), nodes, free)
+        cost = np.where(blocked, np.inf, np.hypot(*(nodes[None] - starts[:, None]).transpose(2, 0, 1)) + to_goal[None])
+        routes = []
+        for s, row in zip(starts, cost):
+            k = int(np.argmin(row))
+            if not np.isfinite(row[k]):
+                routes.append(np.stack([s, goal]))
+                continue
+            hops = [s]
+            while k >= 0:
+                hops.append(nodes[k])
+                k = int(next_hop[k])
+            routes.append(np.array(hops))
+        return routes
+
+    def _route_graph(self, goal: np.ndarray, clearance: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The corners pushed out by `clearance` (those outside every obstacle), then the goal, with each one's
+        distance to the goal along the graph and its next hop there (-1 for the goal); computed once per goal."""
+        key = (float(goal[0]), float(goal[1]), float(clearance))
+        if key not in self._route_graphs:
+            corners = []
+            for poly in self.polygons:
+                # Counter-clockwise: an edge's outward normal is its direction turned clockwise.
+                into, out = poly - np.roll(poly, 1, 0), np.roll(poly, -1, 0) - poly
+                n_in = np.stack([into[:, 1], -into[:, 0]], 1) / np.maximum(np.hypot(*into.T), _EPS)[:, None]
+                n_out = np.stack([out[:, 1], -out[:, 0]], 1) / np.maximum(np.hypot(*out.T), _EPS)[:, None]
+                bisector = n_in + n_out
+                bisector /= np.maximum(np.hypot(*bisector.T), _EPS)[:, None]
+                # Far enough along the bisector that both edges' lines are `clearance` away (capped for spikes).
+                reach = clearance / np.maximum((bisector * n_in).sum(1), 0.25)
+                corners.append(poly + reach[:, None] * bisector)
+            corners = np.concatenate(corners)
+            corners = corners[~self.inside(corners).any(axis=1)]
+            nodes = np.vstack([corners, goal])
+            blocked = segments_blocked(np.repeat(nodes[:, None], len(nodes), 1), np.broadcast_to(nodes, (len(nodes), *nodes.shape)), self.edges)
+            length = np.hypot(*(nodes[None] - nodes[:, None]).transpose(2, 0, 1))
+            weight = np.where(blocked | blocked.T, np.inf, length)
+            to_goal, next_hop = _paths_to_last(weight)
+            if len(self._route_graphs) >= 8:
+                self._route_graphs.clear()
+            self._route_graphs[key] = (nodes, to_goal, next_hop)
+        return self._route_graphs[key]
+
+
+def _paths_to_last(weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Dijkstra on a dense symmetric (N, N) edge-length matrix (inf = no edge) toward node N - 1: each node's
+    distance and next hop (-1 at the target and where unreachable)."""
+    n = len(weight)
+    dist = np.full(n, np.inf)
+    dist[-1] = 0.0
+    next_hop = np.full(n, -1)
+    done = np.zeros(n, dtype=bool)
+    for _ in range(n):
+        u = int(np.argmin(np.where(done, np.inf, dist)))
+        if done[u] or not np.isfinite(dist[u]):
+            break
+        done[u] = True
+        through = dist[u] + weight[u]
+        better = ~done & (through < dist)
+        dist[better] = through[better]
+        next_hop[better] = u
+    return dist, next_hop
+

@@ -13,6 +13,7 @@ import shapely
 
 from actors.env import HavenNavEnv
 from actors.policies.oracle import OraclePolicy
+from actors.policies.route import RoutePolicy
 from actors.tracker import HidingTracker
 from actors.world import World
 from common.candidates import (
@@ -210,6 +211,52 @@ def test_via_features_price_the_route_through_each_candidate_to_the_goal():
     assert via_features(agent, near, one, e, v, Obstacles([]), 1.0, 2.0, via)[0, 0] == pytest.approx(0.5)
     nobody = EnemyState(np.zeros((0, 2)), np.zeros(0), np.zeros(0), 5.0, 1.5)
     np.testing.assert_array_equal(via_features(agent, goal, c, nobody, np.zeros((0, 2)), Obstacles([]), 1.0, 2.0, via)[:, 0], 0.0)
+
+
+def test_routes_go_around_an_obstacle_in_the_way_with_their_clearance():
+    block = square(5.0, 0.0, 1.0)
+    obstacles = Obstacles([block, square(5.0, 6.0, 1.0)])
+    goal = np.array([10.0, 0.0])
+    around, clear, inside = obstacles.routes_to(np.array([[0.0, 0.0], [0.0, 3.0], [5.0, 0.5]]), goal, 0.5)
+    # Past a corner pushed out 0.5 m from both its edges (0.5 sqrt 2 along the diagonal), on either side.
+    np.testing.assert_allclose(np.abs(around[1:-1]), np.abs([[3.5, 1.5], [6.5, 1.5]]), atol=1e-9)
+    assert np.hypot(*np.diff(around, axis=0).T).sum() == pytest.approx(2 * math.hypot(3.5, 1.5) + 3.0)
+    assert not obstacles.blocked(*around[0], *around[1]) and not obstacles.blocked(*around[1], *around[2])
+    np.testing.assert_array_equal(clear, [[0.0, 3.0], goal])  # nothing in the way: straight
+    np.testing.assert_array_equal(inside, [[5.0, 0.5], goal])  # leaves the obstacle it starts in straight
+    assert all(np.array_equal(r, [s, goal]) for r, s in zip(Obstacles([]).routes_to(np.zeros((2, 2)), goal, 0.5), np.zeros((2, 2))))
+
+
+def test_detour_schema_prices_the_route_around_the_obstacles_and_is_the_lookahead_one_without_them():
+    e, v = enemy(5.0, -4.0, math.pi / 2)
+    agent, goal = np.zeros(2), np.array([10.0, 0.0])
+    pts = np.array([goal, [0.0, 6.0]])
+    c = Candidates(pts, pts.copy(), np.ones(2, bool), np.full(2, -1), np.arange(2))
+    via = via_hypotheses(0.0, 0.25)
+    args = (agent, goal, c, e, v)
+    free = Obstacles([])
+    np.testing.assert_array_equal(
+        via_features(*args, free, 1.0, 2.0, via, detour=True), via_features(*args, free, 1.0, 2.0, via)
+    )
+    # A block across the straight line to the goal, a little north of it: straight through it the route is
+    # 10 s, and hidden while inside; around it, the goal's route turns at (2, 0) after one period, passes the
+    # south-west corner pushed out to (3.5, -1.2) and runs along the face the enemy looks at, in its sector.
+    block = Obstacles([square(5.0, 0.3, 1.0)])
+    straight = via_features(*args, block, 1.0, 2.0, via)
+    around = via_features(*args, block, 1.0, 2.0, via, detour=True)
+    assert straight[0, 1] == pytest.approx(10.0)
+    assert around[0, 1] == pytest.approx(2.0 + math.hypot(1.5, 1.2) + math.hypot(6.5, 1.2))
+    assert around[0, 0] > straight[0, 0] + 1.0
+    assert np.all(around[:, 1] >= straight[:, 1] - 1e-9)
+    with pytest.raises(ValueError, match="needs the obstacles as an Obstacles"):
+        candidate_features(agent, np.zeros(2), goal, c, e, block.edges, False, "detour", v, 1.0, None, 2.0, via)
+
+
+def test_route_reads_the_schema_it_is_given():
+    assert RoutePolicy(features="detour").env_config(EnvConfig()).candidates.features == "detour"
+    assert RoutePolicy().env_config(EnvConfig()).candidates.features == "lookahead"
+    with pytest.raises(ValueError, match="route reads a schema"):
+        RoutePolicy(features="exposure")
 
 
 def test_lookahead_schema_extends_the_exposure_schema():

@@ -252,7 +252,7 @@ class BridgePlanner:
             cfg.bounds,
         )  # fmt: skip
         features = candidate_features(
-            pos, vel, self.goal, cands, enemies, self.obstacles.edges, len(seeing) > 0, cc.features, enemy_vel, cfg.v_ref,
+            pos, vel, self.goal, cands, enemies, self.obstacles, len(seeing) > 0, cc.features, enemy_vel, cfg.v_ref,
             feature_hypotheses(tuple(cc.feature_heading_spread), self.pipeline.world.enemy_turn_std, cfg.period),
             cc.decision_steps * cfg.period, via_hypotheses(self.pipeline.world.enemy_turn_std, cfg.period),
         )  # fmt: skip

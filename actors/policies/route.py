@@ -16,19 +16,27 @@ from common.features import LOOKAHEAD_FEATURE_NAMES
 VIA_SEEN, VIA_TIME = LOOKAHEAD_FEATURE_NAMES.index("via_seen"), LOOKAHEAD_FEATURE_NAMES.index("via_time")
 
 
+ROUTE_SCHEMAS = ("lookahead", "detour")
+"""The feature schemas that price a route (via_seen, via_time)."""
+
+
 class RoutePolicy:
-    def __init__(self, w_time: float = 0.1):
+    def __init__(self, w_time: float = 0.1, features: str = "lookahead"):
         """
         Args:
             w_time: weight of the route's time to the goal (s) against its predicted seconds seen.
+            features: the schema whose routes it prices: 'lookahead' (straight) or 'detour' (around the obstacles).
         """
         if not w_time >= 0:
             raise ValueError(f"need w_time >= 0, got {w_time}")
+        if features not in ROUTE_SCHEMAS:
+            raise ValueError(f"route reads a schema of {ROUTE_SCHEMAS}, got {features!r}")
         self.w_time = w_time
+        self.features = features
 
     def env_config(self, base: EnvConfig) -> EnvConfig:
-        """`base`'s pipeline with the lookahead features."""
-        return dataclasses.replace(base, candidates=dataclasses.replace(base.candidates, features="lookahead"))
+        """`base`'s pipeline with the route's feature schema."""
+        return dataclasses.replace(base, candidates=dataclasses.replace(base.candidates, features=self.features))
 
     def reset(self) -> None:
         pass
