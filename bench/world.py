@@ -14,7 +14,9 @@ Loops (each on evaluation-style maps, fixed seeds, resets included; exposure is 
 - env drift-features: the default pipeline with the features predicted along the tracker's heading
   hypotheses (`--actor.env.candidates.feature-heading-spread -1 0 1`), with its ratio to the default's;
 - env exposure-features: the default pipeline with the previous default's schema (`--actor.env.candidates.features
-  exposure`: without the route's predicted exposure over 15 s), with its ratio to the default's.
+  exposure`: without the route's predicted exposure over 15 s), with its ratio to the default's;
+- env detour-features: the default pipeline with the route priced around the obstacles (`--actor.env.candidates.features
+  detour`), with its ratio to the default's.
 Per tier (common/world_presets.py, docs/tiers.md): the world floor, pf-fov, the hiding tracker and the env's
 default pipeline choosing uniformly, in each tier's own world (its counts, not --obstacles/--enemies), with
 the ratio to the default tier's figure. Each figure is the best of --repeats runs, as CPU time of this process (`time.process_time`, robust to other
@@ -362,11 +364,15 @@ def main(argv: list[str] | None = None) -> int:
     for name, loop in (("pf-fov", pf_fov), ("hiding tracker", hiding)):
         cpu, wall = best_rate(lambda: loop(cfg, args.episodes), args.repeats)
         print(f"  {name:34s} {cpu:8.0f} | {wall:8.0f}   {cpu / floor_cpu:.2f}x the floor")
-    # The features' heading hypotheses and the exposure schema (options, docs/method.md) change only the
+    # The features' heading hypotheses and the other schemas (options, docs/method.md) change only the
     # features, so the same choices give the same episodes: the ratio to the default is their cost.
     drift = dataclasses.replace(cfg, candidates=dataclasses.replace(cfg.candidates, feature_heading_spread=(-1.0, 0.0, 1.0)))
     exposure = dataclasses.replace(cfg, candidates=dataclasses.replace(cfg.candidates, features="exposure"))
-    pipelines = (("default", cfg), ("paper", paper_env(cfg)), ("drift-features", drift), ("exposure-features", exposure))
+    detour = dataclasses.replace(cfg, candidates=dataclasses.replace(cfg.candidates, features="detour"))
+    pipelines = (
+        ("default", cfg), ("paper", paper_env(cfg)), ("drift-features", drift), ("exposure-features", exposure),
+        ("detour-features", detour),
+    )  # fmt: skip
     rates: dict[tuple[str, bool], float] = {}
     for pipeline, env_cfg in pipelines:
         for uniform in (False, True):

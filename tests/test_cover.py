@@ -188,16 +188,21 @@ def test_exposure_schema_extends_the_papers_sixteen():
         candidate_features(*args, "nope", v)
 
 
-def test_via_features_price_the_route_through_each_candidate_to_the_goal():
-    # The agent at the origin, the goal 10 m east; a still enemy at (5, -4) looks north (60 deg, 5 m): the
-    # straight line is in its sector for |x - 5| <= 4 tan 30 deg, times 3.0 .. 7.0 s at 1 m/s, 9 samples of
-    # 0.5 s. Via B (0, 6) the route heads north for one period (2 s) and passes the sector's far edge.
-    # No drift (turn_std 0): all three hypotheses are the constant-velocity track.
+def route_scene():
+    """An agent at the origin, the goal 10 m east and a second candidate B at (0, 6); a still enemy at (5, -4)
+    looks north (60 deg, 5 m). No drift (turn_std 0): all three heading hypotheses are the constant-velocity
+    track."""
     e, v = enemy(5.0, -4.0, math.pi / 2)
     agent, goal = np.zeros(2), np.array([10.0, 0.0])
     pts = np.array([goal, [0.0, 6.0]])
     c = Candidates(pts, pts.copy(), np.ones(2, bool), np.full(2, -1), np.arange(2))
-    via = via_hypotheses(0.0, 0.25)
+    return agent, goal, c, e, v, via_hypotheses(0.0, 0.25)
+
+
+def test_via_features_price_the_route_through_each_candidate_to_the_goal():
+    # The straight line is in the enemy's sector for |x - 5| <= 4 tan 30 deg, times 3.0 .. 7.0 s at 1 m/s,
+    # 9 samples of 0.5 s. Via B (0, 6) the route heads north for one period (2 s) and passes the sector's far edge.
+    agent, goal, c, e, v, via = route_scene()
     seen, time_ = via_features(agent, goal, c, e, v, Obstacles([]), 1.0, 2.0, via).T
     assert seen[0] == pytest.approx(4.5) and 0 < seen[1] < seen[0]
     np.testing.assert_allclose(time_, [10.0, 2.0 + math.hypot(10.0, 2.0)])
@@ -228,11 +233,7 @@ def test_routes_go_around_an_obstacle_in_the_way_with_their_clearance():
 
 
 def test_detour_schema_prices_the_route_around_the_obstacles_and_is_the_lookahead_one_without_them():
-    e, v = enemy(5.0, -4.0, math.pi / 2)
-    agent, goal = np.zeros(2), np.array([10.0, 0.0])
-    pts = np.array([goal, [0.0, 6.0]])
-    c = Candidates(pts, pts.copy(), np.ones(2, bool), np.full(2, -1), np.arange(2))
-    via = via_hypotheses(0.0, 0.25)
+    agent, goal, c, e, v, via = route_scene()
     args = (agent, goal, c, e, v)
     free = Obstacles([])
     np.testing.assert_array_equal(
