@@ -1,0 +1,43 @@
+"""The trained networks kept in docs/results/networks are the ones the docs say: each loads with the project's
+own loaders, was trained in the pipeline its name claims and drives an episode as its method."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from actors.policies import make_policy
+from actors.rollout import run_episode
+from common.checkpoint import load_checkpoint
+from common.config import EnvConfig, WorldConfig
+from common.model import DTQN
+from common.networks import load_dtqn
+from common.pipeline import env_from_record, settings_read
+
+NETWORKS = Path(__file__).resolve().parents[1] / "docs" / "results" / "networks"
+
+
+def k1(env: EnvConfig) -> EnvConfig:
+    return dataclasses.replace(env, candidates=dataclasses.replace(env.candidates, history=1))
+
+
+# name: (method, the pipeline it was trained in, k)
+CLAIMS = {"haven-la-seed0.pt": ("haven", EnvConfig(), 3), "haven-k1-la-seed0.pt": ("haven-k1", k1(EnvConfig()), 1)}
+
+
+def test_every_network_in_git_is_claimed_here():
+    assert sorted(p.name for p in NETWORKS.glob("*.pt")) == sorted(CLAIMS)
+
+
+@pytest.mark.parametrize("name", sorted(CLAIMS))
+def test_a_network_in_git_was_trained_in_its_pipeline_and_runs_an_episode(name):
+    method, pipeline, history = CLAIMS[name]
+    path = NETWORKS / name
+    trained_in = env_from_record(load_checkpoint(path)["pipeline"], EnvConfig())
+    assert settings_read(trained_in) == settings_read(pipeline), f"{name} was trained in another pipeline"
+    net = load_dtqn(path)
+    assert isinstance(net, DTQN) and net.cfg.history == history
+    short = EnvConfig(world=WorldConfig(max_steps=40))
+    assert run_episode(make_policy(method, checkpoint=str(path)), True, short, 0, 0)["steps"] > 0
