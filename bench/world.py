@@ -62,6 +62,7 @@ from common.world_presets import TIERS
 from common.geometry import (
     EnemyState,
     HeadingHypotheses,
+    Obstacles,
     cast_rays,
     segments_blocked,
     visibility_polygon,
@@ -196,7 +197,8 @@ def numpy_seen_by_tracks(points, tracks, headings, apertures, enemies: EnemyStat
     along = rx * np.cos(heading) + ry * np.sin(heading)
     in_sector = (dist <= enemies.fov_range) & (along >= dist * np.cos(aperture / 2))
     ki, ti, mi = np.nonzero(in_sector | (dist <= enemies.ring_range))
-    blocked = segments_blocked(epos[ti, mi], points[ki, ti], occluders)
+    edges = occluders.edges if isinstance(occluders, Obstacles) else occluders  # the env passes its Obstacles
+    blocked = segments_blocked(epos[ti, mi], points[ki, ti], edges)
     seen[ki[~blocked], ti[~blocked], near[mi[~blocked]]] = True
     return seen
 

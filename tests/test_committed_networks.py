@@ -23,8 +23,8 @@ def k1(env: EnvConfig) -> EnvConfig:
     return dataclasses.replace(env, candidates=dataclasses.replace(env.candidates, history=1))
 
 
-# name: (method, the pipeline it was trained in, k)
-CLAIMS = {"haven-la-seed0.pt": ("haven", EnvConfig(), 3), "haven-k1-la-seed0.pt": ("haven-k1", k1(EnvConfig()), 1)}
+# name: (method, the pipeline it was trained in)
+CLAIMS = {"haven-la-seed0.pt": ("haven", EnvConfig()), "haven-k1-la-seed0.pt": ("haven-k1", k1(EnvConfig()))}
 
 
 def test_every_network_in_git_is_claimed_here():
@@ -33,11 +33,11 @@ def test_every_network_in_git_is_claimed_here():
 
 @pytest.mark.parametrize("name", sorted(CLAIMS))
 def test_a_network_in_git_was_trained_in_its_pipeline_and_runs_an_episode(name):
-    method, pipeline, history = CLAIMS[name]
+    method, pipeline = CLAIMS[name]
     path = NETWORKS / name
     trained_in = env_from_record(load_checkpoint(path)["pipeline"], EnvConfig())
     assert settings_read(trained_in) == settings_read(pipeline), f"{name} was trained in another pipeline"
     net = load_dtqn(path)
-    assert isinstance(net, DTQN) and net.cfg.history == history
+    assert isinstance(net, DTQN) and net.cfg.history == pipeline.candidates.history
     short = EnvConfig(world=WorldConfig(max_steps=40))
     assert run_episode(make_policy(method, checkpoint=str(path)), True, short, 0, 0)["steps"] > 0
