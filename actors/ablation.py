@@ -73,6 +73,8 @@ ROWS: tuple[tuple[str, str, Callable[[EnvConfig], EnvConfig], str], ...] = (
     ("default+cover", "default, with the cover candidates (C = 15)", lambda e: _candidates(e, **COVER), "haven"),
     ("default+wait", "default, with a wait candidate (for H steps the tracker holds where the agent is, moving only to leave a cone)", lambda e: _candidates(e, wait=True), "haven"),
     ("default+exposed6", "default, exposure and contact penalties x3 (w_exposed 6, w_collision 15)", lambda e: _reward(e, w_exposed=6.0, w_collision=15.0), "haven"),
+    ("default+3step", "default, trained with 3-step returns (--actor.n-step 3)", lambda e: e, "haven"),
+    ("default+target2000", "default, trained with the target network copied every 2,000 updates instead of 500 (--dqn.target-period 2000)", lambda e: e, "haven"),
     ("default-exposure+drift-features", "default-exposure, with path_seen and stay_seen predicted along the tracker's heading hypotheses (feature_heading_spread -1 0 1)", lambda e: _candidates(exposure_features(e), feature_heading_spread=(-1.0, 0.0, 1.0)), "haven"),
     ("default-cv", "default, the hiding tracker at constant velocity (no heading hypotheses, exposure weight 12, the exposure features: an earlier default)", constant_velocity, "haven"),
     ("default-cv-H20", "default-cv, with H = 20", lambda e: _candidates(constant_velocity(e), decision_steps=20), ""),

@@ -26,6 +26,7 @@ def test_rows_change_one_thing_each_against_their_anchor():
     assert envs["default-H20"].candidates.decision_steps == 20
     assert envs["default+cover"] == _candidates(default, generator="cover", max_candidates=15)
     assert envs["default+exposed6"] == _reward(default, w_exposed=6.0, w_collision=15.0)
+    assert envs["default+3step"] == envs["default+target2000"] == default  # training options: same pipeline
     exposure = envs["default-exposure"]
     assert (default.candidates.features, exposure.candidates.features) == ("lookahead", "exposure")
     assert _candidates(exposure, features="lookahead") == default, "only the feature schema differs"

@@ -191,6 +191,12 @@ def test_dtqn_weights_file_loads_and_drives_valid_decisions(tmp_path, schema: st
     selector = RecordingSelector(make_selector(cfg))
     robot = SimRobot(SimRobotConfig(map_seed=2, world=WorldConfig(max_steps=60)))
     planner = BridgePlanner(cfg, selector)
+    # Construction makes one throwaway decision (the first pass through numba and torch is slow) and forgets it.
+    assert len(selector.calls) == 1 and selector.calls[0][0]["obs"].shape == (9, 3, width)
+    assert (planner.decision_count, planner.frames, len(planner.obstacles)) == (0, 0, 0)
+    assert planner.goal.tolist() == list(cfg.goal), "the configured goal, not the made-up scene's"
+    assert planner.decision is None and planner.periods == 0
+    selector.calls.clear()
     drive_in_process(robot, planner)
     assert planner.invalid_choices == 0
     assert len(selector.calls) >= 3  # the first decision, then every H = 8 periods

@@ -142,14 +142,21 @@ class BridgePlanner:
         self.cfg = cfg
         self.selector = selector if selector is not None else make_selector(cfg)
         self.polygen_config = cfg.polygen_config()
+        self.pipeline = planner_pipeline(cfg, self.selector)
+        self.candidates = self.pipeline.candidates
+        self.wall_edges = box_edges(cfg.bounds)
+        self._start()
+        self._warm_up()
+        self._start()
+
+    def _start(self) -> None:
+        """Everything a run changes, as before the first cloud."""
+        cfg, pipeline = self.cfg, self.pipeline
         self.persistence = PersistenceFilter(cfg.t_pers, cfg.persistence_window, cfg.match_distance, cfg.match_iou)
-        self.pipeline = pipeline = planner_pipeline(cfg, self.selector)
-        self.candidates = pipeline.candidates
         self.controller = PotentialFieldController(pipeline.controller, cfg.v_ref, cfg.agent_radius, cfg.bounds)
         self.tracker = HidingTracker(pipeline.hiding) if pipeline.tracker == "hiding" else None
         self.periods = 0
         self.history = History(self.candidates.history, self.candidates.history_mode)
-        self.wall_edges = box_edges(cfg.bounds)
         self.goal: np.ndarray | None = None if cfg.goal is None else np.array(cfg.goal, dtype=float)
         self.obstacles = Obstacles([])
         self.obstacle_centroids = np.zeros((0, 2))
@@ -157,6 +164,23 @@ class BridgePlanner:
         self.decision_count = 0
         self.invalid_choices = 0
         self.reset_episode()
+
+    def _warm_up(self) -> None:
+        """One decision and one tracking period on a made-up scene, forgotten by the ``_start`` that follows.
+        A process's first pass through the compiled geometry and the network costs 0.3 to 1.1 s (numba loading
+        or building its cache, torch's first forward): without this it falls on the robot's first decision."""
+        cfg = self.cfg
+        x0, y0, x1, y1 = cfg.bounds
+        scale = np.array([x1 - x0, y1 - y0])
+        square = np.array([[0.45, 0.45], [0.55, 0.45], [0.55, 0.55], [0.45, 0.55]]) * scale + (x0, y0)
+        self.obstacles, self.obstacle_centroids = Obstacles([square]), centroids([square])
+        self.goal, self.frames = np.array([0.9, 0.9]) * scale + (x0, y0), cfg.t_pers
+        enemy = EnemyState(
+            np.array([0.8, 0.2])[None] * scale + (x0, y0), np.array([math.pi]),
+            np.array([math.radians(cfg.enemy_aperture_deg)]), cfg.enemy_fov_range, cfg.enemy_ring_range,
+        )  # fmt: skip
+        start = np.array([0.1, 0.1]) * scale + (x0, y0)
+        self.act(ros_msgs.OdometryPose(float(start[0]), float(start[1]), 0.0, 0.0, 0.0), EnemyReport(enemy, np.array([[-cfg.enemy_speed, 0.0]]), False))
 
     def reset_episode(self) -> None:
         """Start a new run to the goal: history, hysteresis, subgoal and stall detection are cleared (the
