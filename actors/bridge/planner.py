@@ -167,8 +167,8 @@ class BridgePlanner:
 
     def _warm_up(self) -> None:
         """One decision and one tracking period on a made-up scene, forgotten by the ``_start`` that follows.
-        A process's first pass through the compiled geometry and the network costs 0.3 to 1.1 s (numba loading
-        or building its cache, torch's first forward): without this it falls on the robot's first decision."""
+        A process's first pass through the compiled geometry and the network (numba loading or building its
+        cache, torch's first forward) took 347 ms in bench/bridge.py: without this, the robot's first decision."""
         cfg = self.cfg
         x0, y0, x1, y1 = cfg.bounds
         scale = np.array([x1 - x0, y1 - y0])
