@@ -211,7 +211,7 @@ class HavenNavEnv(SMDPEnv):
             pos, world.velocity, world.goal, cands, world.enemies, world.obstacles, len(world.seeing) > 0,
             cc.features, world.enemy_velocity, world.cfg.v_max,
             feature_hypotheses(tuple(cc.feature_heading_spread), world.cfg.enemy_turn_std, world.cfg.dt),
-            cc.decision_steps * world.cfg.dt, via_hypotheses(world.cfg.enemy_turn_std, world.cfg.dt), world.cfg.bounds,
+            cc.decision_steps * world.cfg.dt, via_hypotheses(world.cfg.enemy_turn_std, world.cfg.dt),
         )  # fmt: skip
         seq, pad = self.history.build(self.features)
         return {"obs": seq, "obs_mask": cands.mask.astype(np.uint8), "pad_mask": pad}

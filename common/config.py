@@ -92,8 +92,7 @@ class CandidateConfig:
     features: str = "lookahead"
     """Feature schema: 'lookahead' (the default: 'exposure' plus the predicted seconds seen and the time of
     the straight route through the candidate to the goal over 15 s), 'detour' (the same with that route around
-    the obstacles instead of through them), 'walls' (the same with the enemies predicted to bounce off the
-    workspace walls), 'exposure' (the previous default: the
+    the obstacles instead of through them), 'exposure' (the previous default: the
     SPEC's 16 plus predicted path and cover exposure, cone margin, enemy facing, distance to goal) or
     'paper' (the SPEC's 16); see common/features.py, measured in docs/method.md."""
     feature_heading_spread: tuple[float, ...] = ()
@@ -785,7 +784,7 @@ _FIELD_RULES: dict[type, dict[str, Any]] = {
         "fov_range": _positive, "ring_range": _at_least(0), "n_rays": _at_least(1),
     },
     CandidateConfig: {
-        "generator": _one_of("cover", "paper"), "features": _one_of("detour", "exposure", "lookahead", "paper", "walls"),
+        "generator": _one_of("cover", "paper"), "features": _one_of("detour", "exposure", "lookahead", "paper"),
         "max_candidates": _at_least(1), "history": _at_least(1), "history_mode": _one_of("chosen", "tile"),
         "decision_steps": _at_least(1), "ring_points": _at_least(0), "ring_radius": _positive,
         "cover_angles": _at_least(1), "cover_margin": _at_least(0), "cover_range": _at_least(0),
@@ -801,7 +800,7 @@ _FIELD_RULES: dict[type, dict[str, Any]] = {
     ZenohConfig: {"namespace": _rule(lambda v: v.strip("/"), "must not be empty"), "mode": _one_of("peer", "client")},
     EnvConfig: {"tracker": _one_of(*TRACKERS)},
     ModelConfig: {
-        "arch": _one_of("dtqn", "lstm"), "features": _one_of("detour", "exposure", "lookahead", "paper", "walls"), "n_features": _at_least(1), "history": _at_least(1), "d_model": _at_least(1),
+        "arch": _one_of("dtqn", "lstm"), "features": _one_of("detour", "exposure", "lookahead", "paper"), "n_features": _at_least(1), "history": _at_least(1), "d_model": _at_least(1),
         "n_layers": _at_least(1), "n_heads": _at_least(1), "dim_feedforward": _at_least(1),
         "dropout": _below_one,
     },

@@ -17,8 +17,6 @@
 - `detour`: the lookahead schema with the route's second leg around the obstacles (the shortest path that
   keeps `DETOUR_CLEARANCE` off their corners) instead of through them, where a straight line is hidden and
   short for nothing.
-- `walls`: the lookahead schema with via_seen's enemy tracks bounced off the workspace walls, as the world
-  bounces its enemies: in 15 s an enemy walks 4.5 m, and most of the workspace is that close to a wall.
 
 Pure functions of what the robot knows (its pose, the goal, obstacle polygons, enemy states), shared by the
 2D actors and the 3D bridge so both feed the DTQN the same numbers.
@@ -43,7 +41,7 @@ EXPOSURE_FEATURE_NAMES = FEATURE_NAMES + ("path_seen", "stay_seen", "cone_margin
 LOOKAHEAD_FEATURE_NAMES = EXPOSURE_FEATURE_NAMES + ("via_seen", "via_time")
 FEATURE_SCHEMAS: dict[str, tuple[str, ...]] = {
     "paper": FEATURE_NAMES, "exposure": EXPOSURE_FEATURE_NAMES, "lookahead": LOOKAHEAD_FEATURE_NAMES,
-    "detour": LOOKAHEAD_FEATURE_NAMES, "walls": LOOKAHEAD_FEATURE_NAMES,
+    "detour": LOOKAHEAD_FEATURE_NAMES,
 }
 """Feature names by schema name; a checkpoint records its schema's name and names."""
 FEATURE_TIMES = tuple(0.5 * j for j in range(1, 11))
@@ -102,12 +100,11 @@ def candidate_features(
     hypotheses: HeadingHypotheses | None = None,
     leg_seconds: float | None = None,
     via: HeadingHypotheses | None = None,
-    walls: tuple[float, float, float, float] | None = None,
 ) -> np.ndarray:
     """(C, F) float32 features of `schema` in its order; padded slots are zeros. The exposure schema also
     needs the enemies' velocities and the speed cap, and predicts with `hypotheses` (`feature_hypotheses`;
     None = constant velocity); the lookahead schema also needs the decision period `leg_seconds` and its
-    hypotheses `via` (`via_hypotheses`), the walls schema also the workspace bounds `walls`.
+    hypotheses `via` (`via_hypotheses`).
 
     n_vis and d_min_enemy are measured at each candidate's approach point (SPEC section 2): a centroid lies
     inside its own obstacle, so nothing ever sees it. `occluders` are the obstacles (an `Obstacles`, or their
@@ -138,19 +135,14 @@ def candidate_features(
         if enemy_velocity is None:
             raise ValueError(f"the {schema!r} feature schema needs enemy_velocity")
         parts = [f, exposure_features(agent_pos, goal, cands, enemies, enemy_velocity, occluders, v_max, hypotheses)]
-        if schema in ("lookahead", "detour", "walls"):
+        if schema in ("lookahead", "detour"):
             if leg_seconds is None or via is None:
                 raise ValueError(f"the {schema!r} feature schema needs leg_seconds and via")
             detour = schema == "detour"
             if detour and not isinstance(occluders, Obstacles):
                 raise ValueError("the 'detour' feature schema needs the obstacles as an Obstacles, not their edges")
-            if schema == "walls" and walls is None:
-                raise ValueError("the 'walls' feature schema needs the workspace bounds (walls)")
             parts.append(
-                via_features(
-                    agent_pos, goal, cands, enemies, enemy_velocity, occluders, v_max, leg_seconds, via, detour,
-                    walls if schema == "walls" else None,
-                )  # fmt: skip
+                via_features(agent_pos, goal, cands, enemies, enemy_velocity, occluders, v_max, leg_seconds, via, detour)
             )
         f = np.concatenate(parts, axis=1)
     f[~present] = 0.0
@@ -222,12 +214,10 @@ def via_features(
     leg_seconds: float,
     via: HeadingHypotheses,
     detour: bool = False,
-    walls: tuple[float, float, float, float] | None = None,
 ) -> np.ndarray:
     """(C, 2) via_seen and via_time (see the module docstring): the route heads for each candidate's approach
     point for at most `leg_seconds`, then for the goal, straight or (`detour`, `occluders` an `Obstacles`)
-    around the obstacles; only the times before it arrives count. With `walls` the enemy tracks bounce off
-    them (`HeadingHypotheses.seen_chance`)."""
+    around the obstacles; only the times before it arrives count."""
     times = np.asarray(VIA_TIMES)
     p = np.asarray(agent_pos, dtype=float)
     g = np.asarray(goal, dtype=float)
@@ -248,7 +238,7 @@ def via_features(
     out = np.zeros((len(d1), 2))
     out[:, 1] = arrive
     if enemies.count:
-        seen = via.seen_chance(points, enemies, enemy_velocity, occluders, walls)
+        seen = via.seen_chance(points, enemies, enemy_velocity, occluders)
         out[:, 0] = (seen * (times[None] <= arrive[:, None])).sum(axis=1) * (times[1] - times[0])
     return out
 

@@ -190,16 +190,9 @@ class HeadingHypotheses:
         return cls(float(dt), drift[steps - 1], walk[steps - 1])
 
     def seen_chance(
-        self,
-        points: np.ndarray,
-        enemies: EnemyState,
-        enemy_velocity: np.ndarray,
-        occluders: "np.ndarray | Obstacles",
-        walls: tuple[float, float, float, float] | None = None,
+        self, points: np.ndarray, enemies: EnemyState, enemy_velocity: np.ndarray, occluders: "np.ndarray | Obstacles"
     ) -> np.ndarray:
-        """(K, T): the chance over the tracks (equally likely) that any enemy sees point (k, t) at time t.
-        With `walls` (xmin, ymin, xmax, ymax) a track that crosses one is mirrored back in, cone and all, as
-        the world bounces its enemies; without, tracks run on straight through."""
+        """(K, T): the chance over the tracks (equally likely) that any enemy sees point (k, t) at time t."""
         # Both the cone and the motion turn by the drift (in the world an enemy walks where it looks; a
         # perceived one may not, so each keeps its own direction).
         headings = np.asarray(enemies.heading, dtype=float)[None, :, None] + self.drift[:, None, :]  # (T, M, J)
@@ -208,7 +201,6 @@ class HeadingHypotheses:
             np.asarray(enemy_velocity, dtype=float).reshape(-1, 2) * self.dt, self.walk,
             np.cos(headings), np.sin(headings), _cos_half(enemies.aperture, enemies.count),
             float(enemies.fov_range), float(enemies.ring_range), _edge_array(occluders),
-            walls is not None, np.asarray(walls if walls is not None else (0.0, 0.0, 0.0, 0.0), dtype=float),
         )  # fmt: skip
 
 
@@ -287,35 +279,19 @@ def _seen_by_tracks(points, tracks, cos_h, sin_h, cos_half, fov_range, ring_rang
 
 
 @numba.njit(cache=True)
-def _hypotheses_seen_chance(
-    points, pos, step, walk, cos_h, sin_h, cos_half, fov_range, ring_range, edges, fold, walls
-):  # fmt: skip
+def _hypotheses_seen_chance(points, pos, step, walk, cos_h, sin_h, cos_half, fov_range, ring_range, edges):
     """`HeadingHypotheses.seen_chance` on prepared arrays: track j of enemy m at time t is at pos[m] plus
-    walk[t, j] turned into the frame of its step (M, 2); cos_h, sin_h: (T, M, J). With `fold`, a track
-    beyond walls (xmin, ymin, xmax, ymax) is mirrored back in and its heading's component across flips
-    (one mirror per axis: an enemy crosses the workspace in a minute, the tracks look 15 s ahead)."""
+    walk[t, j] turned into the frame of its step (M, 2); cos_h, sin_h: (T, M, J)."""
     K, T, M, J = points.shape[0], points.shape[1], pos.shape[0], walk.shape[1]
     chance = np.empty((K, T))
     tracks = np.empty((T, M, J, 2))
-    facing = np.empty((T, M, J, 2))
     for t in range(T):
         for m in range(M):
             ux, uy = step[m, 0], step[m, 1]
             for j in range(J):
                 wx, wy = walk[t, j, 0], walk[t, j, 1]
-                x, y = pos[m, 0] + (ux * wx - uy * wy), pos[m, 1] + (uy * wx + ux * wy)
-                ch, sh = cos_h[t, m, j], sin_h[t, m, j]
-                if fold:
-                    if x < walls[0]:
-                        x, ch = 2.0 * walls[0] - x, -ch
-                    elif x > walls[2]:
-                        x, ch = 2.0 * walls[2] - x, -ch
-                    if y < walls[1]:
-                        y, sh = 2.0 * walls[1] - y, -sh
-                    elif y > walls[3]:
-                        y, sh = 2.0 * walls[3] - y, -sh
-                tracks[t, m, j, 0], tracks[t, m, j, 1] = x, y
-                facing[t, m, j, 0], facing[t, m, j, 1] = ch, sh
+                tracks[t, m, j, 0] = pos[m, 0] + (ux * wx - uy * wy)
+                tracks[t, m, j, 1] = pos[m, 1] + (uy * wx + ux * wy)
     for k in range(K):
         for t in range(T):
             unseen = 1.0
@@ -324,7 +300,7 @@ def _hypotheses_seen_chance(
                 for j in range(J):
                     ex, ey = tracks[t, m, j, 0], tracks[t, m, j, 1]
                     count += _sees(
-                        ex, ey, points[k, t, 0] - ex, points[k, t, 1] - ey, facing[t, m, j, 0], facing[t, m, j, 1],
+                        ex, ey, points[k, t, 0] - ex, points[k, t, 1] - ey, cos_h[t, m, j], sin_h[t, m, j],
                         cos_half[m], fov_range, ring_range, edges,
                     )  # fmt: skip
                 unseen *= 1.0 - count / J

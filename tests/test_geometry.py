@@ -371,17 +371,3 @@ def test_empty_and_invalid_obstacles():
         Obstacles([np.array([[0.0, 0.0], [1.0, 0.0]])])
     with pytest.raises(ValueError):
         Obstacles([np.array([[0.0, 0.0], [1.0, np.nan], [0.0, 1.0]])])
-
-
-def test_hypothesis_tracks_bounce_off_the_walls():
-    """An enemy 1 m from the east wall, walking east: unbounced it has left the workspace by 5 s; bounced it
-    walks back facing west and sees a point 2.5 m west of it."""
-    from common.geometry import EnemyState, HeadingHypotheses
-
-    hyp = HeadingHypotheses.after(np.array([10, 20]), (0.0,), 0.0, 0.25)
-    enemy = EnemyState(np.array([[14.0, 5.0]]), np.array([0.0]), np.deg2rad(60), 5.0, 0.0)
-    points = np.array([[[12.0, 5.0], [12.0, 5.0]]])
-    no_walls = np.zeros((0, 2, 2))
-    np.testing.assert_array_equal(hyp.seen_chance(points, enemy, np.array([[0.3, 0.0]]), no_walls), [[0.0, 0.0]])
-    bounced = hyp.seen_chance(points, enemy, np.array([[0.3, 0.0]]), no_walls, (-5.0, -5.0, 15.0, 15.0))
-    np.testing.assert_array_equal(bounced, [[0.0, 1.0]])

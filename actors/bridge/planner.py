@@ -278,7 +278,7 @@ class BridgePlanner:
         features = candidate_features(
             pos, vel, self.goal, cands, enemies, self.obstacles, len(seeing) > 0, cc.features, enemy_vel, cfg.v_ref,
             feature_hypotheses(tuple(cc.feature_heading_spread), self.pipeline.world.enemy_turn_std, cfg.period),
-            cc.decision_steps * cfg.period, via_hypotheses(self.pipeline.world.enemy_turn_std, cfg.period), cfg.bounds,
+            cc.decision_steps * cfg.period, via_hypotheses(self.pipeline.world.enemy_turn_std, cfg.period),
         )  # fmt: skip
         seq, pad = self.history.build(features)
         obs = {"obs": seq, "obs_mask": cands.mask.astype(np.uint8), "pad_mask": pad}

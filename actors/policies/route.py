@@ -16,7 +16,7 @@ from common.features import LOOKAHEAD_FEATURE_NAMES
 VIA_SEEN, VIA_TIME = LOOKAHEAD_FEATURE_NAMES.index("via_seen"), LOOKAHEAD_FEATURE_NAMES.index("via_time")
 
 
-ROUTE_SCHEMAS = ("lookahead", "detour", "walls")
+ROUTE_SCHEMAS = ("lookahead", "detour")
 """The feature schemas that price a route (via_seen, via_time)."""
 
 
@@ -25,8 +25,7 @@ class RoutePolicy:
         """
         Args:
             w_time: weight of the route's time to the goal (s) against its predicted seconds seen.
-            features: the schema whose routes it prices: 'lookahead' (straight), 'detour' (around the obstacles)
-                or 'walls' (straight, the enemies bouncing off the walls).
+            features: the schema whose routes it prices: 'lookahead' (straight) or 'detour' (around the obstacles).
         """
         if not w_time >= 0:
             raise ValueError(f"need w_time >= 0, got {w_time}")
