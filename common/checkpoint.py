@@ -15,6 +15,9 @@ import torch
 from common.files import atomic_write, verify_zip
 
 FORMAT = "haven-checkpoint-v1"
+SNAPSHOT_DIR = "snapshots"
+"""Where in a run directory the learner keeps its snapshots, `update-<n>.pt`: checkpoints of the online
+network alone (`LearnerConfig.snapshot_every`), which every tool that evaluates reads."""
 
 
 class CheckpointError(ValueError):

@@ -516,6 +516,10 @@ class LearnerConfig:
     """Updates between weight broadcasts."""
     checkpoint_minutes: float = 5.0
     """Minutes between checkpoints (one is always written at a clean stop)."""
+    snapshot_every: int = 10000
+    """Also keep the online network every this many updates, the untrained one and the last, as
+    run_dir/snapshots/update-<n>.pt (about 0.3 MB each): `python -m actors.curve RUN_DIR` measures the
+    learning curve from them on more units than the evaluator's rounds can afford; 0 = none."""
     evaluator: bool = True
     """With --spawn-actors, also run an evaluator process (greedy episodes on actor.eval_maps)."""
     progress_seconds: float = 10.0
@@ -827,6 +831,7 @@ _FIELD_RULES: dict[type, dict[str, Any]] = {
         "spawn_actors": _at_least(0), "max_minutes": _at_least(0), "max_updates": _at_least(0),
         "max_episodes": _at_least(0), "torch_threads": _at_least(1), "publish_every": _at_least(1),
         "checkpoint_minutes": _positive, "progress_seconds": _positive, "log_max_mb": _positive,
+        "snapshot_every": _at_least(0),
     },
 }  # fmt: skip
 """Per field: a check returning what is wrong with a value, or None."""

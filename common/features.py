@@ -219,28 +219,43 @@ def via_features(
     point for at most `leg_seconds`, then for the goal, straight or (`detour`, `occluders` an `Obstacles`)
     around the obstacles; only the times before it arrives count."""
     times = np.asarray(VIA_TIMES)
-    p = np.asarray(agent_pos, dtype=float)
-    g = np.asarray(goal, dtype=float)
-    rel = cands.approach - p
-    d1 = np.hypot(rel[:, 0], rel[:, 1])
-    t1 = np.minimum(leg_seconds, d1 / v_max)
-    turn = p + rel * (v_max * t1 / np.maximum(d1, 1e-9))[:, None]  # where the route turns for the goal
-    first = p + rel[:, None] * (v_max * np.minimum(times[None], t1[:, None]) / np.maximum(d1, 1e-9)[:, None])[..., None]
-    walked = v_max * np.maximum(times[None] - t1[:, None], 0.0)  # (C, T) metres along the second leg
-    if detour:
-        second, d2 = _along_routes(occluders.routes_to(turn, g, DETOUR_CLEARANCE), walked)
-    else:
-        rest = g - turn
-        d2 = np.hypot(rest[:, 0], rest[:, 1])
-        second = turn[:, None] + (np.minimum(walked, d2[:, None]) / np.maximum(d2, 1e-9)[:, None])[..., None] * rest[:, None]
-    arrive = t1 + d2 / v_max
-    points = np.where((times[None] <= t1[:, None])[..., None], first, second)  # (C, T, 2)
-    out = np.zeros((len(d1), 2))
+    points, arrive = via_routes(agent_pos, goal, cands.approach, v_max, leg_seconds, occluders if detour else None)
+    out = np.zeros((len(arrive), 2))
     out[:, 1] = arrive
     if enemies.count:
         seen = via.seen_chance(points, enemies, enemy_velocity, occluders)
         out[:, 0] = (seen * (times[None] <= arrive[:, None])).sum(axis=1) * (times[1] - times[0])
     return out
+
+
+def via_routes(
+    agent_pos: np.ndarray,
+    goal: np.ndarray,
+    approach: np.ndarray,
+    v_max: float,
+    leg_seconds: float,
+    detour: Obstacles | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """((C, T, 2), (C,)): where via_seen's route through each approach point is at `VIA_TIMES`, and when it
+    arrives at the goal. It heads for the point at `v_max` for at most `leg_seconds`, then for the goal,
+    straight or (`detour`) around those obstacles' corners; it stays at the goal once there."""
+    times = np.asarray(VIA_TIMES)
+    p = np.asarray(agent_pos, dtype=float)
+    g = np.asarray(goal, dtype=float)
+    rel = approach - p
+    d1 = np.hypot(rel[:, 0], rel[:, 1])
+    t1 = np.minimum(leg_seconds, d1 / v_max)
+    turn = p + rel * (v_max * t1 / np.maximum(d1, 1e-9))[:, None]  # where the route turns for the goal
+    first = p + rel[:, None] * (v_max * np.minimum(times[None], t1[:, None]) / np.maximum(d1, 1e-9)[:, None])[..., None]
+    walked = v_max * np.maximum(times[None] - t1[:, None], 0.0)  # (C, T) metres along the second leg
+    if detour is not None:
+        second, d2 = _along_routes(detour.routes_to(turn, g, DETOUR_CLEARANCE), walked)
+    else:
+        rest = g - turn
+        d2 = np.hypot(rest[:, 0], rest[:, 1])
+        second = turn[:, None] + (np.minimum(walked, d2[:, None]) / np.maximum(d2, 1e-9)[:, None])[..., None] * rest[:, None]
+    points = np.where((times[None] <= t1[:, None])[..., None], first, second)
+    return points, t1 + d2 / v_max
 
 
 def _along_routes(routes: list[np.ndarray], walked: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

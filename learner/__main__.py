@@ -160,6 +160,8 @@ def run(cfg: LearnerConfig, stop: threading.Event) -> Learner:
         metrics = learner.metrics = MetricsSink(run_dir)
         learner.publish_weights()
         started = True
+        if cfg.snapshot_every and learner.dqn.updates == 0:
+            learner.snapshot()  # the untrained network: where a learning curve starts
         if learner.pretrain(stop):
             learner.publish_weights()
         if cfg.serial:
@@ -203,6 +205,8 @@ def run(cfg: LearnerConfig, stop: threading.Event) -> Learner:
             spawned.stop()
         if started:
             learner.checkpoint()
+            if cfg.snapshot_every:
+                learner.snapshot()  # the network the run ends with, which the curve must end with too
             print(progress_line(learner.report(), learner, cfg), flush=True)
         if recorder is not None:
             recorder.close()

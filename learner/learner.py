@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from common.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from common.checkpoint import SNAPSHOT_DIR, CheckpointError, load_checkpoint, save_checkpoint
 from common.config import ConfigError, LearnerConfig, method_env, to_dict, validate
 from common.features import feature_names
 from common.link import LearnerLink
@@ -228,6 +228,8 @@ class Learner:
         self.last_result = result
         if self.dqn.updates % self.cfg.publish_every == 0:
             self.publish_weights()
+        if self.cfg.snapshot_every and self.dqn.updates % self.cfg.snapshot_every == 0:
+            self.snapshot()
 
     # -- reporting ---------------------------------------------------------------------------------------------
     def wall_minutes(self) -> float:
@@ -288,6 +290,24 @@ class Learner:
     @property
     def checkpoint_path(self) -> Path:
         return self.run_dir / "checkpoint.pt"
+
+    def snapshot_path(self, updates: int) -> Path:
+        return self.run_dir / SNAPSHOT_DIR / f"update-{updates:07d}.pt"
+
+    def snapshot(self) -> None:
+        """Keep the online network as it is now, with the config, counters and pipeline, for a learning curve
+        measured afterwards (`python -m actors.curve`): a checkpoint every tool that evaluates reads, without
+        what only resuming needs (target network, optimizer, replay)."""
+        dqn = self.dqn.state_dict()
+        path = self.snapshot_path(self.dqn.updates)
+        path.parent.mkdir(exist_ok=True)
+        save_checkpoint(path, {
+            "dqn": {key: dqn[key] for key in ("model", "online", "updates")},
+            "weights_version": self.weights_version,
+            "counters": {"episodes": self.episodes, "accepted": self.accepted, "minutes": self.wall_minutes()},
+            "config": to_dict(self.cfg),
+            "pipeline": pipeline_record(self.env),
+        })  # fmt: skip
 
     def checkpoint(self) -> None:
         """Write checkpoint.pt and, with --save-replay, the replay it names, as one atomic pair.

@@ -15,7 +15,7 @@ from actors.evaluate.stats import METRICS, MethodSummary
 from actors.evaluate.tables import PAPER_SOURCE, Reference, method_label
 
 
-def _save_figure(fig: Any, path: Path) -> None:
+def save_figure(fig: Any, path: Path) -> None:
     tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
     fig.savefig(tmp)
     os.replace(tmp, path)
@@ -52,7 +52,7 @@ def plot_bars(summaries: Sequence[MethodSummary], reference: Reference, path: Pa
     if handles:
         (spare[0] if spare else axes.flat[0]).legend(handles, labels, loc="center")
     fig.tight_layout()
-    _save_figure(fig, path)
+    save_figure(fig, path)
     plt.close(fig)
 
 
@@ -82,5 +82,5 @@ def plot_scatter(summaries: Sequence[MethodSummary], reference: Reference, path:
     ax.legend(fontsize=8)
     ax.set_title("success vs exposure (ours: filled, paper Table I: open)", fontsize=10)
     fig.tight_layout()
-    _save_figure(fig, path)
+    save_figure(fig, path)
     plt.close(fig)

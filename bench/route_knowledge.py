@@ -1,0 +1,152 @@
+"""What `route` would gain from knowing more: the enemies' true future, or the path its tracker will take.
+
+`route` (actors/policies/route.py) takes the candidate with the least via_seen + 0.1 via_time: the seconds
+a straight route through the candidate would be seen, with the enemies on via_seen's heading hypotheses,
+plus its time. The rollout oracle, which simulates the world, is seen about 0.2 s less on the ablation's
+units (docs/evaluation.md). This prices the same candidates' routes in four ways, on the same (map, episode)
+units, and prints each one's exposure and its paired difference to route's (map-bootstrap interval):
+
+- `route`: the features, as the method does;
+- `true`: the straight routes against the enemies' true future (a clone of the world's enemies run on with
+  the world's own generator: it knows the future noise; not deployable);
+- `fresh`: the straight routes against one fresh-noise draw of the world's enemy dynamics (what the fair
+  oracle knows of the enemies);
+- `imagined`: the tracker's own path, run in a clone of the world used for the agent alone (the robot's
+  dynamics and map; each plan against the enemies moved on at constant velocity, never the clone's), for
+  one decision period at the candidate and then at the goal, priced with via_seen's hypotheses.
+
+    python bench/route_knowledge.py --maps 0 40 --episodes 5 [--modes route true fresh imagined]
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import time
+
+import numpy as np
+
+from actors.env import HavenNavEnv
+from actors.evaluate import paired_difference
+from actors.policies.route import VIA_SEEN, VIA_TIME
+from actors.tracker import HidingTracker
+from common.config import EnvConfig
+from common.features import VIA_TIMES, via_hypotheses, via_routes
+from common.geometry import EnemyState, seen_by
+
+TIMES = np.asarray(VIA_TIMES)
+STEP = TIMES[1] - TIMES[0]
+W_TIME = 0.1
+"""route's weight of the route's time to the goal (its default)."""
+MODES = ("route", "true", "fresh", "imagined")
+
+
+def enemy_future(world, rng) -> list[EnemyState]:
+    """The enemies at TIMES in a clone of `world` stepped with `rng` (None: a copy of the world's own)."""
+    clone = world.clone(rng)
+    at = set(np.round(TIMES / world.cfg.dt).astype(int).tolist())
+    states = []
+    for k in range(1, max(at) + 1):
+        clone._move_enemies()  # the world's own enemy dynamics, without moving the agent
+        if k in at:
+            states.append(EnemyState(clone.enemy_pos.copy(), clone.enemy_heading.copy(), world.enemy_aperture,
+                                     world.cfg.fov_range, world.cfg.ring_range))  # fmt: skip
+    return states
+
+
+def priced_on(states: list[EnemyState], points: np.ndarray, arrive: np.ndarray, obstacles) -> np.ndarray:
+    """Seconds seen along each route (C, T, 2) by enemies at `states` (one per time), before arriving."""
+    seen = np.zeros(len(points))
+    for j, enemies in enumerate(states):
+        seen += seen_by(points[:, j], enemies, obstacles).any(axis=1) * (TIMES[j] <= arrive) * STEP
+    return seen
+
+
+def imagined_route(env: HavenNavEnv, tracker: HidingTracker, c: int, hold: int) -> tuple[np.ndarray, float]:
+    """(T, 2) the agent's positions at TIMES when the tracker drives at candidate c for `hold` steps,
+    then at the goal, in a clone of the world used for the agent alone; and the arrival time (past the
+    horizon: the straight distance left at the speed cap)."""
+    world = env.world
+    cfg = world.cfg
+    clone = world.clone(np.random.default_rng(0))
+    enemies, velocity = world.enemies, world.enemy_velocity
+    every = int(round(STEP / cfg.dt))
+    points, arrive = [], None
+    for k in range(1, int(round(TIMES[-1] / cfg.dt)) + 1):
+        if arrive is None:
+            aim = env.cands.approach[c] if k <= hold else np.asarray(world.goal, float)
+            moved = EnemyState(enemies.pos + velocity * (k - 1) * cfg.dt, enemies.heading, enemies.aperture,
+                               enemies.fov_range, enemies.ring_range)  # fmt: skip
+            v = tracker.steer(cfg, clone.obstacles, clone.t, clone.position, clone.velocity, aim, moved, velocity)
+            clone.step(tracker.dynamics.command(v, clone.velocity))
+            if clone.done:
+                arrive = k * cfg.dt
+        if k % every == 0:
+            points.append(clone.position.copy())
+    if arrive is None:
+        arrive = TIMES[-1] + float(np.hypot(*(np.asarray(world.goal) - clone.position))) / cfg.v_max
+    return np.array(points), arrive
+
+
+def episode(task: tuple[str, int, int]) -> dict:
+    mode, map_seed, episode_seed = task
+    cfg = EnvConfig()
+    env = HavenNavEnv(cfg)
+    obs, info = env.reset(options={"map_seed": map_seed, "episode_seed": episode_seed})
+    fresh = np.random.default_rng([map_seed, episode_seed, 99])
+    tracker = HidingTracker(cfg.hiding)
+    via = via_hypotheses(cfg.world.enemy_turn_std, cfg.world.dt)
+    done = False
+    while not done:
+        world, now = env.world, obs["obs"][:, -1].copy()
+        valid = obs["obs_mask"].astype(bool)
+        if mode == "route":
+            seen = now[:, VIA_SEEN]
+        elif mode == "imagined":
+            seen = np.zeros(len(valid))
+            for c in np.flatnonzero(valid):
+                points, arrive = imagined_route(env, tracker, c, cfg.candidates.decision_steps)
+                if world.enemies.count:
+                    chance = via.seen_chance(points[None], world.enemies, world.enemy_velocity, world.obstacles)[0]
+                    seen[c] = (chance * (TIMES <= arrive)).sum() * STEP
+                now[c, VIA_TIME] = arrive
+        else:
+            rng = None if mode == "true" else np.random.default_rng(fresh.integers(2**63))
+            points, arrive = via_routes(world.xy, world.goal, env.cands.approach, world.cfg.v_max,
+                                        cfg.candidates.decision_steps * world.cfg.dt)  # the features' routes
+            seen = priced_on(enemy_future(world, rng), points, arrive, world.obstacles)
+        cost = np.where(valid, seen + W_TIME * now[:, VIA_TIME], np.inf)
+        obs, _, terminated, truncated, info = env.step(int(np.argmin(cost)))
+        done = terminated or truncated
+    metrics = info["episode_metrics"]
+    return {"mode": mode, "map_seed": map_seed, "episode_seed": episode_seed, "exposure": metrics["exposure"],
+            "success": metrics["success"]}  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--maps", type=int, nargs=2, default=(0, 40), metavar=("START", "STOP"))
+    parser.add_argument("--episodes", type=int, default=5)
+    parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args(argv)
+    modes = ["route", *[m for m in args.modes if m != "route"]]
+    tasks = [(mode, m, e) for m in range(*args.maps) for e in range(args.episodes) for mode in modes]
+    start = time.perf_counter()
+    with mp.get_context("spawn").Pool(args.workers) as pool:
+        rows = pool.map(episode, tasks, chunksize=2)
+    by_mode = {mode: [r for r in rows if r["mode"] == mode] for mode in modes}
+    print(f"{len(tasks) // len(modes)} units per mode, {time.perf_counter() - start:.0f} s on {args.workers} workers")
+    for mode in modes:
+        exposure = np.mean([r["exposure"] for r in by_mode[mode]])
+        success = np.mean([r["success"] for r in by_mode[mode]])
+        line = f"  {mode:<9} exposure {exposure:.3f} s  success {success:.3f}"
+        if mode != "route":
+            d = paired_difference(by_mode[mode], by_mode["route"], 2000, 0)
+            line += f"  minus route {d.mean:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}]"
+        print(line)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
