@@ -28,7 +28,7 @@ import numpy as np
 
 from actors.env import HavenNavEnv
 from actors.evaluate import paired_difference
-from actors.policies.route import VIA_SEEN, VIA_TIME
+from actors.policies.route import VIA_SEEN, VIA_TIME, RoutePolicy
 from actors.tracker import HidingTracker
 from common.config import EnvConfig
 from common.features import VIA_TIMES, via_hypotheses, via_routes
@@ -36,7 +36,7 @@ from common.geometry import EnemyState, seen_by
 
 TIMES = np.asarray(VIA_TIMES)
 STEP = TIMES[1] - TIMES[0]
-W_TIME = 0.1
+W_TIME = RoutePolicy().w_time
 """route's weight of the route's time to the goal (its default)."""
 MODES = ("route", "true", "fresh", "imagined")
 

@@ -518,8 +518,8 @@ class LearnerConfig:
     """Minutes between checkpoints (one is always written at a clean stop)."""
     snapshot_every: int = 10000
     """Also keep the online network every this many updates, the untrained one and the last, as
-    run_dir/snapshots/update-<n>.pt (about 0.3 MB each): `python -m actors.curve RUN_DIR` measures the
-    learning curve from them on more units than the evaluator's rounds can afford; 0 = none."""
+    run_dir/snapshots/update-<n>.pt (about 0.3 MB each): `python -m actors.curve --run-dir RUN_DIR`
+    measures the learning curve from them on more units than the evaluator's rounds can afford; 0 = none."""
     evaluator: bool = True
     """With --spawn-actors, also run an evaluator process (greedy episodes on actor.eval_maps)."""
     progress_seconds: float = 10.0
