@@ -8,7 +8,9 @@ up until SIGINT or SIGTERM, then closes the session. It prints one line ``router
 once the listeners are bound (scripts and tests wait for it; Zenoh's own log, ``--log`` or ``RUST_LOG``, is
 written to stdout as well, so look for that prefix), and warns on stderr when the config is not
 secured (no TLS-only listeners, no password dictionary, ACL off). Exit codes: 0 after a signal, 2 for a bad
-config, 1 when the session does not open (e.g. the port is taken or a certificate file is unreadable).
+config, 1 when the session does not open (e.g. the port is taken or a certificate file is unreadable). A
+signal ends the process within ``--close-timeout`` seconds even when Zenoh's close stalls on a link (it can:
+eclipse-zenoh/zenoh#1267, #2675); the stall is reported on stderr and the exit code stays 0.
 Only ``eclipse-zenoh`` is needed on the router host.
 """
 
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import threading
@@ -67,17 +70,37 @@ def security_warnings(config: zenoh.Config) -> list[str]:
     return warnings
 
 
-def run_router(config: zenoh.Config, stop: threading.Event) -> None:
-    """Open the router session, announce it on stdout, and keep it up until ``stop`` is set.
+def close_within(session: zenoh.Session, timeout: float) -> str | None:
+    """Close ``session``, waiting at most ``timeout`` seconds; returns why it did not close cleanly, or None."""
+    failure: list[str] = []
 
-    Raises zenoh.ZError when the session does not open.
+    def close() -> None:
+        try:
+            session.close()
+        except zenoh.ZError as exc:
+            failure.append(f"the session's close failed: {exc}")
+
+    closer = threading.Thread(target=close, name="router-close", daemon=True)
+    closer.start()
+    closer.join(timeout)
+    if closer.is_alive():
+        return f"the session did not close within {timeout:g} s"
+    return failure[0] if failure else None
+
+
+def run_router(config: zenoh.Config, stop: threading.Event, close_timeout: float) -> str | None:
+    """Open the router session, announce it on stdout, keep it up until ``stop`` is set, then close it.
+
+    Returns what went wrong in the close (see close_within), or None. Raises zenoh.ZError when the session
+    does not open.
     """
     session = zenoh.open(config)
     try:
         print(f"router {session.zid()} listening on {_json(config, 'listen/endpoints')}", flush=True)
         stop.wait()
     finally:
-        session.close()
+        problem = close_within(session, close_timeout)
+    return problem
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -85,7 +108,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", required=True, help="the router's JSON5 config (see deploy/make_configs.py)")
     parser.add_argument("--listen", action="append", default=None, help="replace the config's listen endpoints")
     parser.add_argument("--log", default="warn", help="Zenoh log level unless RUST_LOG is set (error ... trace)")
+    parser.add_argument(
+        "--close-timeout", type=float, default=5.0,
+        help="seconds a signal waits for the session to close before the process exits anyway (default 5)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
+    if not args.close_timeout > 0:
+        parser.error(f"--close-timeout must be positive, got {args.close_timeout}")
     zenoh.init_log_from_env_or(args.log)
     try:
         config = load_router_config(args.config, args.listen)
@@ -98,10 +127,14 @@ def main(argv: list[str] | None = None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     try:
-        run_router(config, stop)
+        problem = run_router(config, stop, args.close_timeout)
     except zenoh.ZError as exc:
         print(f"error: the router session did not open: {exc}", file=sys.stderr)
         return 1
+    if problem is not None:
+        print(f"warning: {problem}; exiting anyway", file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        os._exit(0)  # a stalled close thread could hold the interpreter's shutdown as well
     return 0
 
 

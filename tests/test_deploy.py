@@ -401,6 +401,31 @@ def test_router_launcher_warns_about_an_unsecured_config(tmp_path: Path) -> None
         assert expected in warnings
 
 
+def test_router_close_is_bounded_so_a_signal_always_ends_the_process() -> None:
+    """Zenoh's close can stall on a link (eclipse-zenoh/zenoh#1267); the router then exits anyway, saying so."""
+    from deploy.router import close_within
+
+    session = zenoh.open(zenoh_config(ZenohConfig(endpoint=free_tcp_endpoint()), "learner"))
+    assert close_within(session, DEADLINE) is None
+    assert session.is_closed()
+
+    release = threading.Event()
+
+    class StalledSession:  # a real session cannot be made to stall on demand; this one's close never returns
+        def close(self) -> None:
+            release.wait()
+
+    try:
+        assert close_within(StalledSession(), 0.05) == "the session did not close within 0.05 s"
+    finally:
+        release.set()
+    bad = subprocess.run(
+        [sys.executable, "deploy/router.py", "--config", "unused.json5", "--close-timeout", "0"],
+        cwd=REPO, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert bad.returncode == 2 and "--close-timeout must be positive" in bad.stderr
+
+
 # ------------------------------------------------------------------------------------------------ safe defaults
 
 
