@@ -1,21 +1,22 @@
-"""What `route` would gain from knowing more: the enemies' true future, or the path its tracker will take.
+"""What `route` would gain from knowing more: the enemies' future, or the path its tracker will take.
 
 `route` (actors/policies/route.py) takes the candidate with the least via_seen + 0.1 via_time: the seconds
 a straight route through the candidate would be seen, with the enemies on via_seen's heading hypotheses,
-plus its time. The rollout oracle, which simulates the world, is seen about 0.2 s less on the ablation's
-units (docs/evaluation.md). This prices the same candidates' routes in four ways, on the same (map, episode)
-units, and prints each one's exposure and its paired difference to route's (map-bootstrap interval):
+plus its time. The rollout oracle, which simulates the world, is seen less (docs/evaluation.md). This
+prices the same candidates' routes in other ways, on the same (map, episode) units, and prints each one's
+exposure and its paired difference to route's (map-bootstrap interval). A mode is a route and an enemy
+model, `[imagined-]{true,sampled}`, or `imagined` alone:
 
-- `route`: the features, as the method does;
-- `true`: the straight routes against the enemies' true future (a clone of the world's enemies run on with
-  the world's own generator: it knows the future noise; not deployable);
-- `fresh`: the straight routes against one fresh-noise draw of the world's enemy dynamics (what the fair
-  oracle knows of the enemies);
-- `imagined`: the tracker's own path, run in a clone of the world used for the agent alone (the robot's
-  dynamics and map; each plan against the enemies moved on at constant velocity, never the clone's), for
-  one decision period at the candidate and then at the goal, priced with via_seen's hypotheses.
+- the route: straight, as via_seen's (`route`, `true`, `sampled`), or `imagined`: the tracker's own path,
+  run in a clone of the world used for the agent alone (the robot's dynamics and map; each plan against
+  the enemies moved on at constant velocity, never the clone's), for one decision period at the candidate
+  and then at the goal;
+- the enemies: via_seen's heading hypotheses (`route`, `imagined`); `true`: their true future (a clone of
+  the world's enemies run on with the world's own generator: it knows the future noise; not deployable);
+  `sampled`: `--samples` fresh-noise draws of the world's enemy dynamics (obstacle repulsion and wall
+  bounces included), averaged, shared by the candidates: what the fair oracle knows of the enemies.
 
-    python bench/route_knowledge.py --maps 0 40 --episodes 5 [--modes route true fresh imagined]
+    python bench/route_knowledge.py --maps 0 40 --episodes 5 [--modes route true sampled imagined ...]
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ TIMES = np.asarray(VIA_TIMES)
 STEP = TIMES[1] - TIMES[0]
 W_TIME = RoutePolicy().w_time
 """route's weight of the route's time to the goal (its default)."""
-MODES = ("route", "true", "fresh", "imagined")
+MODES = ("route", "true", "sampled", "imagined", "imagined-true", "imagined-sampled")
 
 
 def enemy_future(world, rng) -> list[EnemyState]:
@@ -52,6 +53,13 @@ def enemy_future(world, rng) -> list[EnemyState]:
             states.append(EnemyState(clone.enemy_pos.copy(), clone.enemy_heading.copy(), world.enemy_aperture,
                                      world.cfg.fov_range, world.cfg.ring_range))  # fmt: skip
     return states
+
+
+def enemy_futures(world, mode: str, samples: int, fresh: np.random.Generator) -> list[list[EnemyState]]:
+    """The enemy futures a `true` or `sampled` mode prices against: the true one, or `samples` draws."""
+    if mode.endswith("true"):
+        return [enemy_future(world, None)]
+    return [enemy_future(world, np.random.default_rng(fresh.integers(2**63))) for _ in range(samples)]
 
 
 def priced_on(states: list[EnemyState], points: np.ndarray, arrive: np.ndarray, obstacles) -> np.ndarray:
@@ -88,8 +96,8 @@ def imagined_route(env: HavenNavEnv, tracker: HidingTracker, c: int, hold: int) 
     return np.array(points), arrive
 
 
-def episode(task: tuple[str, int, int]) -> dict:
-    mode, map_seed, episode_seed = task
+def episode(task: tuple[str, int, int, int]) -> dict:
+    mode, map_seed, episode_seed, samples = task
     cfg = EnvConfig()
     env = HavenNavEnv(cfg)
     obs, info = env.reset(options={"map_seed": map_seed, "episode_seed": episode_seed})
@@ -102,19 +110,25 @@ def episode(task: tuple[str, int, int]) -> dict:
         valid = obs["obs_mask"].astype(bool)
         if mode == "route":
             seen = now[:, VIA_SEEN]
-        elif mode == "imagined":
+        elif mode.startswith("imagined"):
+            routes = {c: imagined_route(env, tracker, c, cfg.candidates.decision_steps) for c in np.flatnonzero(valid)}
             seen = np.zeros(len(valid))
-            for c in np.flatnonzero(valid):
-                points, arrive = imagined_route(env, tracker, c, cfg.candidates.decision_steps)
-                if world.enemies.count:
-                    chance = via.seen_chance(points[None], world.enemies, world.enemy_velocity, world.obstacles)[0]
-                    seen[c] = (chance * (TIMES <= arrive)).sum() * STEP
+            if mode == "imagined":
+                for c, (points, arrive) in routes.items():
+                    if world.enemies.count:
+                        chance = via.seen_chance(points[None], world.enemies, world.enemy_velocity, world.obstacles)[0]
+                        seen[c] = (chance * (TIMES <= arrive)).sum() * STEP
+            else:
+                futures = enemy_futures(world, mode, samples, fresh)
+                for c, (points, arrive) in routes.items():
+                    seen[c] = np.mean([priced_on(f, points[None], np.array([arrive]), world.obstacles)[0] for f in futures])
+            for c, (_, arrive) in routes.items():
                 now[c, VIA_TIME] = arrive
         else:
-            rng = None if mode == "true" else np.random.default_rng(fresh.integers(2**63))
             points, arrive = via_routes(world.xy, world.goal, env.cands.approach, world.cfg.v_max,
                                         cfg.candidates.decision_steps * world.cfg.dt)  # the features' routes
-            seen = priced_on(enemy_future(world, rng), points, arrive, world.obstacles)
+            futures = enemy_futures(world, mode, samples, fresh)
+            seen = np.mean([priced_on(f, points, arrive, world.obstacles) for f in futures], axis=0)
         cost = np.where(valid, seen + W_TIME * now[:, VIA_TIME], np.inf)
         obs, _, terminated, truncated, info = env.step(int(np.argmin(cost)))
         done = terminated or truncated
@@ -128,10 +142,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--maps", type=int, nargs=2, default=(0, 40), metavar=("START", "STOP"))
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
+    parser.add_argument("--samples", type=int, default=1, help="draws of the enemy dynamics in the sampled modes (default 1)")
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args(argv)
+    if args.samples < 1:
+        parser.error(f"--samples must be at least 1, got {args.samples}")
     modes = ["route", *[m for m in args.modes if m != "route"]]
-    tasks = [(mode, m, e) for m in range(*args.maps) for e in range(args.episodes) for mode in modes]
+    tasks = [(mode, m, e, args.samples) for m in range(*args.maps) for e in range(args.episodes) for mode in modes]
     start = time.perf_counter()
     with mp.get_context("spawn").Pool(args.workers) as pool:
         rows = pool.map(episode, tasks, chunksize=2)
@@ -140,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     for mode in modes:
         exposure = np.mean([r["exposure"] for r in by_mode[mode]])
         success = np.mean([r["success"] for r in by_mode[mode]])
-        line = f"  {mode:<9} exposure {exposure:.3f} s  success {success:.3f}"
+        line = f"  {mode:<16} exposure {exposure:.3f} s  success {success:.3f}"
         if mode != "route":
             d = paired_difference(by_mode[mode], by_mode["route"], 2000, 0)
             line += f"  minus route {d.mean:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}]"
