@@ -10,7 +10,7 @@ model, `[imagined-]{true,sampled}`, or `imagined` alone:
 - the route: straight, as via_seen's (`route`, `true`, `sampled`), or `imagined`: the tracker's own path,
   run in a clone of the world used for the agent alone (the robot's dynamics and map; each plan against
   the enemies moved on at constant velocity, never the clone's), for one decision period at the candidate
-  and then at the goal;
+  and then at the goal, simulated for `--imagine-steps` steps and straight on at the speed cap after that;
 - the enemies: via_seen's heading hypotheses (`route`, `imagined`); `true`: their true future (a clone of
   the world's enemies run on with the world's own generator: it knows the future noise; not deployable);
   `sampled`: `--samples` fresh-noise draws of the world's enemy dynamics (obstacle repulsion and wall
@@ -37,6 +37,8 @@ from common.geometry import EnemyState, seen_by
 
 TIMES = np.asarray(VIA_TIMES)
 STEP = TIMES[1] - TIMES[0]
+HORIZON_STEPS = int(round(TIMES[-1] / EnvConfig().world.dt))
+"""The steps of the 15 s horizon: the whole imagined path is simulated."""
 W_TIME = RoutePolicy().w_time
 """route's weight of the route's time to the goal (its default)."""
 MODES = ("route", "true", "sampled", "imagined", "imagined-true", "imagined-sampled")
@@ -70,17 +72,18 @@ def priced_on(states: list[EnemyState], points: np.ndarray, arrive: np.ndarray, 
     return seen
 
 
-def imagined_route(env: HavenNavEnv, tracker: HidingTracker, c: int, hold: int) -> tuple[np.ndarray, float]:
+def imagined_route(env: HavenNavEnv, tracker: HidingTracker, c: int, hold: int, steps: int) -> tuple[np.ndarray, float]:
     """(T, 2) the agent's positions at TIMES when the tracker drives at candidate c for `hold` steps,
-    then at the goal, in a clone of the world used for the agent alone; and the arrival time (past the
-    horizon: the straight distance left at the speed cap)."""
+    then at the goal, in a clone of the world used for the agent alone, for `steps` steps and straight at
+    the speed cap after that; and the arrival time (past the horizon: the straight distance left)."""
     world = env.world
     cfg = world.cfg
     clone = world.clone(np.random.default_rng(0))
     enemies, velocity = world.enemies, world.enemy_velocity
     every = int(round(STEP / cfg.dt))
     points, arrive = [], None
-    for k in range(1, int(round(TIMES[-1] / cfg.dt)) + 1):
+    simulated = min(steps, int(round(TIMES[-1] / cfg.dt)))
+    for k in range(1, simulated + 1):
         if arrive is None:
             aim = env.cands.approach[c] if k <= hold else np.asarray(world.goal, float)
             moved = EnemyState(enemies.pos + velocity * (k - 1) * cfg.dt, enemies.heading, enemies.aperture,
@@ -91,13 +94,19 @@ def imagined_route(env: HavenNavEnv, tracker: HidingTracker, c: int, hold: int) 
                 arrive = k * cfg.dt
         if k % every == 0:
             points.append(clone.position.copy())
-    if arrive is None:
-        arrive = TIMES[-1] + float(np.hypot(*(np.asarray(world.goal) - clone.position))) / cfg.v_max
+    if arrive is None:  # straight on at the speed cap from where the imagined run stopped
+        t0, start = simulated * cfg.dt, clone.position
+        rest = np.asarray(world.goal, float) - start
+        left = float(np.hypot(*rest))
+        for t in TIMES[len(points):]:
+            points.append(start + rest * min(cfg.v_max * (t - t0), left) / max(left, 1e-9))
+        arrive = t0 + left / cfg.v_max
+    points += [clone.position.copy()] * (len(TIMES) - len(points))  # arrived: it stays at the goal
     return np.array(points), arrive
 
 
-def episode(task: tuple[str, int, int, int]) -> dict:
-    mode, map_seed, episode_seed, samples = task
+def episode(task: tuple[str, int, int, int, int]) -> dict:
+    mode, map_seed, episode_seed, samples, imagine = task
     cfg = EnvConfig()
     env = HavenNavEnv(cfg)
     obs, info = env.reset(options={"map_seed": map_seed, "episode_seed": episode_seed})
@@ -111,7 +120,8 @@ def episode(task: tuple[str, int, int, int]) -> dict:
         if mode == "route":
             seen = now[:, VIA_SEEN]
         elif mode.startswith("imagined"):
-            routes = {c: imagined_route(env, tracker, c, cfg.candidates.decision_steps) for c in np.flatnonzero(valid)}
+            hold = cfg.candidates.decision_steps
+            routes = {c: imagined_route(env, tracker, c, hold, imagine) for c in np.flatnonzero(valid)}
             seen = np.zeros(len(valid))
             if mode == "imagined":
                 for c, (points, arrive) in routes.items():
@@ -143,12 +153,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
     parser.add_argument("--samples", type=int, default=1, help="draws of the enemy dynamics in the sampled modes (default 1)")
+    parser.add_argument(
+        "--imagine-steps", type=int, default=HORIZON_STEPS,
+        help=f"steps the imagined path is simulated before it goes straight on (default {HORIZON_STEPS}: all 15 s)",
+    )  # fmt: skip
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args(argv)
+    if args.imagine_steps < 1:
+        parser.error(f"--imagine-steps must be at least 1, got {args.imagine_steps}")
     if args.samples < 1:
         parser.error(f"--samples must be at least 1, got {args.samples}")
     modes = ["route", *[m for m in args.modes if m != "route"]]
-    tasks = [(mode, m, e, args.samples) for m in range(*args.maps) for e in range(args.episodes) for mode in modes]
+    tasks = [(mode, m, e, args.samples, args.imagine_steps) for m in range(*args.maps) for e in range(args.episodes) for mode in modes]
     start = time.perf_counter()
     with mp.get_context("spawn").Pool(args.workers) as pool:
         rows = pool.map(episode, tasks, chunksize=2)
