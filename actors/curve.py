@@ -153,6 +153,7 @@ def run(cfg: CurveConfig) -> tuple[list[Snapshot], dict[str, MethodSummary], dic
 def summary(
     cfg: CurveConfig, snapshots: list[Snapshot], summaries: dict[str, MethodSummary], rows: dict[str, list[dict[str, Any]]]
 ) -> str:
+    """The summary's markdown; writes OUT/curve.csv and OUT/curve.png beside it."""
     out = Path(cfg.out)
     units = (cfg.maps[1] - cfg.maps[0]) * cfg.episodes
     first = label(snapshots[0])

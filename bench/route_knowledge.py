@@ -17,12 +17,17 @@ model, `[imagined-]{true,sampled}`, or `imagined` alone:
   bounces included), averaged, shared by the candidates: what the fair oracle knows of the enemies.
 
     python bench/route_knowledge.py --maps 0 40 --episodes 5 [--modes route true sampled imagined ...]
+
+Each mode's CPU seconds per episode are printed beside its exposure; --profile plays the episodes in this
+process under cProfile and prints where the time goes.
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
 import multiprocessing as mp
+import pstats
 import time
 
 import numpy as np
@@ -82,7 +87,7 @@ def imagined_route(env: HavenNavEnv, tracker: HidingTracker, c: int, hold: int, 
     enemies, velocity = world.enemies, world.enemy_velocity
     every = int(round(STEP / cfg.dt))
     points, arrive = [], None
-    simulated = min(steps, int(round(TIMES[-1] / cfg.dt)))
+    simulated = min(steps, HORIZON_STEPS)
     for k in range(1, simulated + 1):
         if arrive is None:
             aim = env.cands.approach[c] if k <= hold else np.asarray(world.goal, float)
@@ -107,6 +112,7 @@ def imagined_route(env: HavenNavEnv, tracker: HidingTracker, c: int, hold: int, 
 
 def episode(task: tuple[str, int, int, int, int]) -> dict:
     mode, map_seed, episode_seed, samples, imagine = task
+    cpu = time.process_time()
     cfg = EnvConfig()
     env = HavenNavEnv(cfg)
     obs, info = env.reset(options={"map_seed": map_seed, "episode_seed": episode_seed})
@@ -121,19 +127,16 @@ def episode(task: tuple[str, int, int, int, int]) -> dict:
             seen = now[:, VIA_SEEN]
         elif mode.startswith("imagined"):
             hold = cfg.candidates.decision_steps
-            routes = {c: imagined_route(env, tracker, c, hold, imagine) for c in np.flatnonzero(valid)}
+            routes = [imagined_route(env, tracker, c, hold, imagine) for c in np.flatnonzero(valid)]
+            points, arrive = np.stack([r[0] for r in routes]), np.array([r[1] for r in routes])
             seen = np.zeros(len(valid))
-            if mode == "imagined":
-                for c, (points, arrive) in routes.items():
-                    if world.enemies.count:
-                        chance = via.seen_chance(points[None], world.enemies, world.enemy_velocity, world.obstacles)[0]
-                        seen[c] = (chance * (TIMES <= arrive)).sum() * STEP
-            else:
+            if mode != "imagined":
                 futures = enemy_futures(world, mode, samples, fresh)
-                for c, (points, arrive) in routes.items():
-                    seen[c] = np.mean([priced_on(f, points[None], np.array([arrive]), world.obstacles)[0] for f in futures])
-            for c, (_, arrive) in routes.items():
-                now[c, VIA_TIME] = arrive
+                seen[valid] = np.mean([priced_on(f, points, arrive, world.obstacles) for f in futures], axis=0)
+            elif world.enemies.count:
+                chance = via.seen_chance(points, world.enemies, world.enemy_velocity, world.obstacles)
+                seen[valid] = (chance * (TIMES[None] <= arrive[:, None])).sum(axis=1) * STEP
+            now[valid, VIA_TIME] = arrive
         else:
             points, arrive = via_routes(world.xy, world.goal, env.cands.approach, world.cfg.v_max,
                                         cfg.candidates.decision_steps * world.cfg.dt)  # the features' routes
@@ -144,7 +147,7 @@ def episode(task: tuple[str, int, int, int, int]) -> dict:
         done = terminated or truncated
     metrics = info["episode_metrics"]
     return {"mode": mode, "map_seed": map_seed, "episode_seed": episode_seed, "exposure": metrics["exposure"],
-            "success": metrics["success"]}  # fmt: skip
+            "success": metrics["success"], "cpu_s": time.process_time() - cpu}  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -158,6 +161,7 @@ def main(argv: list[str] | None = None) -> int:
         help=f"steps the imagined path is simulated before it goes straight on (default {HORIZON_STEPS}: all 15 s)",
     )  # fmt: skip
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--profile", action="store_true", help="run in this process under cProfile and print where the time goes")
     args = parser.parse_args(argv)
     if args.imagine_steps < 1:
         parser.error(f"--imagine-steps must be at least 1, got {args.imagine_steps}")
@@ -166,14 +170,21 @@ def main(argv: list[str] | None = None) -> int:
     modes = ["route", *[m for m in args.modes if m != "route"]]
     tasks = [(mode, m, e, args.samples, args.imagine_steps) for m in range(*args.maps) for e in range(args.episodes) for mode in modes]
     start = time.perf_counter()
-    with mp.get_context("spawn").Pool(args.workers) as pool:
-        rows = pool.map(episode, tasks, chunksize=2)
+    if args.profile:
+        profiler = cProfile.Profile()
+        rows = profiler.runcall(lambda: [episode(task) for task in tasks])
+        pstats.Stats(profiler).sort_stats("cumulative").print_stats(25)
+    else:
+        with mp.get_context("spawn").Pool(args.workers) as pool:
+            rows = pool.map(episode, tasks, chunksize=2)
     by_mode = {mode: [r for r in rows if r["mode"] == mode] for mode in modes}
-    print(f"{len(tasks) // len(modes)} units per mode, {time.perf_counter() - start:.0f} s on {args.workers} workers")
+    workers = "1 process, profiled" if args.profile else f"{args.workers} workers"
+    print(f"{len(tasks) // len(modes)} units per mode, {time.perf_counter() - start:.0f} s on {workers}")
     for mode in modes:
         exposure = np.mean([r["exposure"] for r in by_mode[mode]])
         success = np.mean([r["success"] for r in by_mode[mode]])
-        line = f"  {mode:<16} exposure {exposure:.3f} s  success {success:.3f}"
+        cpu = np.mean([r["cpu_s"] for r in by_mode[mode]])
+        line = f"  {mode:<16} exposure {exposure:.3f} s  success {success:.3f}  CPU {cpu:.2f} s/episode"
         if mode != "route":
             d = paired_difference(by_mode[mode], by_mode["route"], 2000, 0)
             line += f"  minus route {d.mean:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}]"

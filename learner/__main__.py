@@ -205,8 +205,8 @@ def run(cfg: LearnerConfig, stop: threading.Event) -> Learner:
             spawned.stop()
         if started:
             learner.checkpoint()
-            if cfg.snapshot_every:
-                learner.snapshot()  # the network the run ends with, which the curve must end with too
+            if cfg.snapshot_every and learner.dqn.updates % cfg.snapshot_every:
+                learner.snapshot()  # the network the run ends with (unless the last update just kept it)
             print(progress_line(learner.report(), learner, cfg), flush=True)
         if recorder is not None:
             recorder.close()
