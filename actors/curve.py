@@ -56,10 +56,11 @@ class CurveConfig:
     references: tuple[str, ...] = ("goal", "route", "dwa", "oracle")
     """Reference methods run in the snapshots' pipeline on the same units: the tracker alone, the best
     deployable baselines (the hand-written rule over the lookahead features; DWA, the least-seen planner)
-    and the oracle (uses the simulator)."""
+    and the oracle (uses the simulator). NAME=METHOD runs METHOD under its own name, e.g.
+    route-imagined=route with --option route-imagined.features=imagined."""
     option: tuple[str, ...] = ("oracle.lookahead=20",)
-    """Constructor options of the references as METHOD.KEY=VALUE (the default: the tables' oracle); those of
-    a method that is not among the references are left out."""
+    """Constructor options of the references as NAME.KEY=VALUE (the default: the tables' oracle); those of
+    a name that is not among the references are left out."""
     workers: int = 2
     """Worker processes of the evaluation."""
 
@@ -129,6 +130,11 @@ def ratio_interval(
     return float(num.sum() / den.sum()) if den.sum() > 0 else math.nan, float(lo), float(hi)
 
 
+def references(cfg: CurveConfig) -> list[tuple[str, str]]:
+    """(name, method) of each reference (NAME=METHOD, or a method under its own name)."""
+    return [(name, method or name) for name, _, method in (r.partition("=") for r in cfg.references)]
+
+
 def run(cfg: CurveConfig) -> tuple[list[Snapshot], dict[str, MethodSummary], dict[str, list[dict[str, Any]]]]:
     """The snapshots, each method's summary and its episode rows on the curve's units."""
     snapshots = find_snapshots(cfg.run_dir)
@@ -140,7 +146,7 @@ def run(cfg: CurveConfig) -> tuple[list[Snapshot], dict[str, MethodSummary], dic
     eval_cfg = EvalConfig(
         methods=(*names, *cfg.references), maps=cfg.maps, episodes=cfg.episodes, workers=cfg.workers,
         out=str(Path(cfg.out) / "eval"), gallery_maps=(), env=env,
-        option=tuple(o for o in cfg.option if o.partition(".")[0] in cfg.references),
+        option=tuple(o for o in cfg.option if o.partition(".")[0] in dict(references(cfg))),
         checkpoint=tuple(f"{label(s)}={s.path}" for s in snapshots),
     )  # fmt: skip
     report = evaluate(eval_cfg)
@@ -181,10 +187,10 @@ def summary(
         )
         csv.append(",".join(f"{v:.6g}" for v in (snap.updates, snap.minutes, snap.episodes, e.mean, e.lo, e.hi, ok, *r, d.mean, d.lo, d.hi)))
     lines += ["", "| reference | exposure (s) | success | ratio to the first snapshot |", "|---|---|---:|---|"]
-    for name in cfg.references:
+    for name, method in references(cfg):
         s = summaries[name]
         e, r = s.metrics["exposure"], ratio_interval(rows[name], rows[first])
-        tag = " (uses the simulator, not deployable)" if name == "oracle" else ""
+        tag = " (uses the simulator, not deployable)" if method == "oracle" else ""
         lines.append(f"| {name}{tag} | {e.mean:.2f} [{e.lo:.2f}, {e.hi:.2f}] | {s.metrics['success'].mean:.3f} | {r[0]:.2f}x |")
     last = ratio_interval(rows[label(snapshots[-1])], rows[first])
     verdict = "met" if last[2] <= TARGET_RATIO else "not met"
@@ -207,8 +213,8 @@ def plot(cfg: CurveConfig, snapshots: list[Snapshot], summaries: dict[str, Metho
     ax.errorbar(x, [m.mean for m in e], yerr=[[m.mean - m.lo for m in e], [m.hi - m.mean for m in e]],
                 fmt="o-", capsize=3, label=f"{snapshots[0].policy} snapshots (95 % interval)")  # fmt: skip
     ax.axhline(TARGET_RATIO * e[0].mean, color="k", ls=":", label=f"target: {TARGET_RATIO}x the first")
-    for i, name in enumerate(cfg.references):
-        tag = " (uses the simulator)" if name == "oracle" else ""
+    for i, (name, method) in enumerate(references(cfg)):
+        tag = " (uses the simulator)" if method == "oracle" else ""
         ax.axhline(summaries[name].metrics["exposure"].mean, color=f"C{i + 1}", ls="--", label=f"{name}{tag}")
     n = (cfg.maps[1] - cfg.maps[0]) * cfg.episodes
     ax.set(xlabel="updates", ylabel="exposure (s)", ylim=(0, None),

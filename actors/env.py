@@ -19,6 +19,7 @@ import numpy as np
 from gymnasium import spaces
 
 from actors.controller import PotentialFieldController
+from actors.imagination import Imagination
 from actors.smdp import Hold, SMDPEnv, smdp_step
 from actors.tracker import HidingTracker
 from actors.world import StepResult, World
@@ -67,6 +68,8 @@ class HavenNavEnv(SMDPEnv):
         if self.config.tracker not in TRACKERS:
             raise ValueError(f"unknown tracker {self.config.tracker!r}; known: {', '.join(TRACKERS)}")
         self.n_features = len(feature_names(cc.features))
+        if cc.features == "imagined" and self.config.tracker != "hiding":
+            raise ValueError(f"the 'imagined' feature schema imagines the hiding tracker's routes, not the {self.config.tracker!r} tracker's")
         self.map_seeds = None if map_seeds is None else list(map_seeds)
         if tracker is None and self.config.tracker == "hiding":
             tracker = HidingTracker(self.config.hiding)
@@ -93,6 +96,11 @@ class HavenNavEnv(SMDPEnv):
         self.world = World(self.config.world, map_seed, episode_seed)
         wc = self.world.cfg
         self.controller = PotentialFieldController(self.config.controller, wc.v_max, wc.agent_radius, wc.bounds)
+        cc = self.config.candidates
+        self.imagination = Imagination(
+            self.config.hiding, wc, self.world.obstacles, cc.imagine_steps, cc.imagine_draws,
+            np.random.default_rng([map_seed, episode_seed, 0x494D4147]),
+        ) if cc.features == "imagined" else None  # fmt: skip
         self.history.reset()
         self.subgoals = []
         self.prev_id = None
@@ -207,11 +215,18 @@ class HavenNavEnv(SMDPEnv):
             world.enemies, world.enemy_velocity, world.cfg.bounds,
         )  # fmt: skip
         self.cands = cands
+        imagined = None
+        if self.imagination is not None:
+            slots = np.flatnonzero(cands.mask)
+            imagined = self.imagination(
+                slots, pos, world.velocity, cands.approach[slots], world.goal, world.enemies, world.enemy_velocity,
+                cc.decision_steps,
+            )  # fmt: skip
         self.features = candidate_features(
             pos, world.velocity, world.goal, cands, world.enemies, world.obstacles, len(world.seeing) > 0,
             cc.features, world.enemy_velocity, world.cfg.v_max,
             feature_hypotheses(tuple(cc.feature_heading_spread), world.cfg.enemy_turn_std, world.cfg.dt),
-            cc.decision_steps * world.cfg.dt, via_hypotheses(world.cfg.enemy_turn_std, world.cfg.dt),
+            cc.decision_steps * world.cfg.dt, via_hypotheses(world.cfg.enemy_turn_std, world.cfg.dt), imagined,
         )  # fmt: skip
         seq, pad = self.history.build(self.features)
         return {"obs": seq, "obs_mask": cands.mask.astype(np.uint8), "pad_mask": pad}

@@ -117,36 +117,53 @@ class HidingTracker:
         enemy_velocity: np.ndarray,
     ) -> np.ndarray:
         """The velocity target (2,) for the next step. Needs `bind`."""
+        return self.plan_many(np.reshape(position, (1, 2)), np.reshape(velocity, (1, 2)), np.reshape(target, (1, 2)),
+                              enemies, enemy_velocity)[0]  # fmt: skip
+
+    def plan_many(
+        self,
+        positions: np.ndarray,
+        velocities: np.ndarray,
+        targets: np.ndarray,
+        enemies: EnemyState,
+        enemy_velocity: np.ndarray,
+    ) -> np.ndarray:
+        """`plan` for N agents at once ((N, 2) each, the same enemies): (N, 2) velocity targets. The imagined
+        routes (actors/imagination.py) plan for every candidate in one call. Needs `bind`."""
         cfg = self.cfg
-        position = np.asarray(position, dtype=float)
-        velocity = np.asarray(velocity, dtype=float)
-        to_target = np.asarray(target, dtype=float) - position
-        d0 = math.hypot(*to_target)
+        positions = np.asarray(positions, dtype=float)
+        velocities = np.asarray(velocities, dtype=float)
+        targets = np.asarray(targets, dtype=float)
+        N = len(positions)
+        to_target = targets - positions
+        d0 = np.array([math.hypot(x, y) for x, y in to_target.tolist()])  # math's, as the one-agent plan had
         # The straight-at-the-target velocity joins the fan, slowed to arrive rather than overshoot.
-        straight = to_target * (min(self.v_max, d0 / self.horizon) / max(d0, 1e-9))
-        v_targets = np.concatenate([self.fan, straight[None]])
-        start = position + self.dt * velocity
-        v = v_targets[:, None, :] + (velocity - v_targets)[:, None, :] * self.lag  # (S, T, 2)
-        points = start + self.dt * np.cumsum(v, axis=1)
-        end = points[:, -1] - target
-        gain = d0 - np.hypot(end[:, 0], end[:, 1])
+        straight = to_target * (np.minimum(self.v_max, d0 / self.horizon) / np.maximum(d0, 1e-9))[:, None]
+        v_targets = np.concatenate([np.broadcast_to(self.fan, (N, *self.fan.shape)), straight[:, None]], axis=1)
+        S = v_targets.shape[1]
+        start = positions + self.dt * velocities
+        v = v_targets[:, :, None, :] + (velocities[:, None] - v_targets)[:, :, None, :] * self.lag  # (N, S, T, 2)
+        points = start[:, None, None, :] + self.dt * np.cumsum(v, axis=2)
+        end = points[:, :, -1] - targets[:, None]
+        gain = d0[:, None] - np.hypot(end[..., 0], end[..., 1])
         reach = self.v_max * self.times[-1]
         # A target where the agent stands (waiting, common.candidates.tracking_target) must not pin it there:
         # moving then costs its distance over the full reach, so the agent stays put unless a cone comes.
-        progress = 1.0 - gain / (reach if d0 == 0.0 else max(min(d0, reach), 1e-3))
+        progress = 1.0 - gain / np.where(d0 == 0.0, reach, np.maximum(np.minimum(d0, reach), 1e-3))[:, None]
         ix = self.exposure_index
-        seen = self.seen_chance(points[:, ix], enemies, enemy_velocity) @ self.time_weights
-        gap = self.clearance(points[:, : self.contact_steps], position, self.reach) - self.radius
-        hinge = (np.maximum(0.0, 1.0 - gap / cfg.safe_gap) ** 2).sum(axis=1) / gap.shape[1]
-        change = v_targets - velocity
+        seen = (self.seen_chance(points[:, :, ix].reshape(N * S, len(ix), 2), enemies, enemy_velocity) @ self.time_weights).reshape(N, S)
+        near = points[:, :, : self.contact_steps]
+        gap = self.clearance(near.reshape(N * S, -1, 2), positions, self.reach).reshape(near.shape[:-1]) - self.radius
+        hinge = (np.maximum(0.0, 1.0 - gap / cfg.safe_gap) ** 2).sum(axis=2) / gap.shape[2]
+        change = v_targets - velocities[:, None]
         cost = (
             cfg.w_progress * progress
             + cfg.w_exposure * seen
             + cfg.w_obstacle * hinge
-            + cfg.collision_cost * (gap < 0).any(axis=1)
-            + cfg.w_smooth * (change[:, 0] ** 2 + change[:, 1] ** 2)
+            + cfg.collision_cost * (gap < 0).any(axis=2)
+            + cfg.w_smooth * (change[..., 0] ** 2 + change[..., 1] ** 2)
         )
-        return v_targets[int(np.argmin(cost))]
+        return v_targets[np.arange(N), np.argmin(cost, axis=1)]
 
     def seen_chance(self, points: np.ndarray, enemies: EnemyState, enemy_velocity: np.ndarray) -> np.ndarray:
         """(S, len(exposure_index)): whether each rollout point is predicted seen at its time, or with

@@ -85,6 +85,32 @@ def generate_map(cfg: WorldConfig, map_seed: int) -> WorldMap:
     return WorldMap(tuple(polys), tuple(cfg.bounds))
 
 
+def enemy_step(cfg: WorldConfig, obstacles: Obstacles, x: float, y: float, heading: float) -> tuple[float, float, float]:
+    """One enemy's step (SPEC section 1) from (x, y) along `heading`, already turned by this step's noise:
+    repulsion from near obstacles, bounces off the bounds, a turn-around rather than a step into an obstacle;
+    (x, y, heading) after it, the heading wrapped to [-pi, pi). The world's enemies and the imagined enemy
+    futures (actors/imagination.py) step with it. Plain floats: with at most ~7 enemies this beats
+    vectorized numpy on call overhead."""
+    x0, y0, x1, y1 = cfg.bounds
+    step = cfg.enemy_speed * cfg.dt
+    reach = cfg.enemy_obstacle_repulsion
+    h = heading
+    hit = obstacles.nearest_within((x, y), reach)
+    if hit is not None:
+        (nx, ny), d = hit
+        want = math.atan2(y - ny, x - nx)
+        h += (1.0 - max(d, 0.0) / reach) * ((want - h + math.pi) % (2 * math.pi) - math.pi)
+    nx, ny = x + step * math.cos(h), y + step * math.sin(h)
+    if nx < x0 or nx > x1:  # bounce: mirror the heading's x component
+        h, nx = math.pi - h, x
+    if ny < y0 or ny > y1:
+        h, ny = -h, y
+    # Never walk into an obstacle: turn around. Only possible with one within `reach` of the old pose.
+    if (hit is not None or step >= reach) and obstacles.contains(nx, ny):
+        h, nx, ny = h + math.pi, x, y
+    return nx, ny, (h + math.pi) % (2 * math.pi) - math.pi
+
+
 @dataclass
 class StepResult:
     """What one low-level step did."""
@@ -328,34 +354,13 @@ class World:
         return StepResult(seen, collision, reached, truncated, terminated)
 
     def _move_enemies(self) -> None:
-        """Constant speed, a small random turn, repulsion from near obstacles, bounces off the bounds.
-
-        Plain floats per enemy: with at most ~7 enemies this beats vectorized numpy on call overhead.
-        """
-        cfg = self.cfg
-        x0, y0, x1, y1 = cfg.bounds
-        step = cfg.enemy_speed * cfg.dt
-        reach = cfg.enemy_obstacle_repulsion
-        obstacles = self.obstacles
+        """Each enemy turned by its noise draw, then `enemy_step`."""
+        cfg, obstacles = self.cfg, self.obstacles
         noise = self.rng.normal(0.0, cfg.enemy_turn_std, len(self._enemy_xy)).tolist()
         headings = self.enemy_heading.tolist()
         for i, (x, y) in enumerate(self._enemy_xy):
-            h = headings[i] + noise[i]
-            hit = obstacles.nearest_within((x, y), reach)
-            if hit is not None:
-                (nx, ny), d = hit
-                want = math.atan2(y - ny, x - nx)
-                h += (1.0 - max(d, 0.0) / reach) * ((want - h + math.pi) % (2 * math.pi) - math.pi)
-            nx, ny = x + step * math.cos(h), y + step * math.sin(h)
-            if nx < x0 or nx > x1:  # bounce: mirror the heading's x component
-                h, nx = math.pi - h, x
-            if ny < y0 or ny > y1:
-                h, ny = -h, y
-            # Never walk into an obstacle: turn around. Only possible with one within `reach` of the old pose.
-            if (hit is not None or step >= reach) and obstacles.contains(nx, ny):
-                h, nx, ny = h + math.pi, x, y
-            self._enemy_xy[i] = (nx, ny)
-            headings[i] = (h + math.pi) % (2 * math.pi) - math.pi
+            *xy, headings[i] = enemy_step(cfg, obstacles, x, y, headings[i] + noise[i])
+            self._enemy_xy[i] = tuple(xy)
         self.enemy_heading = np.array(headings)
         self._enemies_changed()
 

@@ -16,6 +16,10 @@ model, `[imagined-]{true,sampled}`, or `imagined` alone:
   `sampled`: `--samples` fresh-noise draws of the world's enemy dynamics (obstacle repulsion and wall
   bounces included), averaged, shared by the candidates: what the fair oracle knows of the enemies.
 
+`features` is route over the `imagined` feature schema (actors/imagination.py): the tracker's path against
+draws of the dynamics without any pymunk copy, as an actor computes it (`imagine_steps` and `imagine_draws`
+from the config, not from --imagine-steps and --samples); its CPU figure beside route's is that feature's cost.
+
     python bench/route_knowledge.py --maps 0 40 --episodes 5 [--modes route true sampled imagined ...]
 
 Each mode's CPU seconds per episode are printed beside its exposure; --profile plays the episodes in this
@@ -26,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import dataclasses
 import multiprocessing as mp
 import pstats
 import time
@@ -46,7 +51,7 @@ HORIZON_STEPS = int(round(TIMES[-1] / EnvConfig().world.dt))
 """The steps of the 15 s horizon: the whole imagined path is simulated."""
 W_TIME = RoutePolicy().w_time
 """route's weight of the route's time to the goal (its default)."""
-MODES = ("route", "true", "sampled", "imagined", "imagined-true", "imagined-sampled")
+MODES = ("route", "true", "sampled", "imagined", "imagined-true", "imagined-sampled", "features")
 
 
 def enemy_future(world, rng) -> list[EnemyState]:
@@ -114,6 +119,8 @@ def episode(task: tuple[str, int, int, int, int]) -> dict:
     mode, map_seed, episode_seed, samples, imagine = task
     cpu = time.process_time()
     cfg = EnvConfig()
+    if mode == "features":
+        cfg.candidates = dataclasses.replace(cfg.candidates, features="imagined")
     env = HavenNavEnv(cfg)
     obs, info = env.reset(options={"map_seed": map_seed, "episode_seed": episode_seed})
     fresh = np.random.default_rng([map_seed, episode_seed, 99])
@@ -123,7 +130,7 @@ def episode(task: tuple[str, int, int, int, int]) -> dict:
     while not done:
         world, now = env.world, obs["obs"][:, -1].copy()
         valid = obs["obs_mask"].astype(bool)
-        if mode == "route":
+        if mode in ("route", "features"):
             seen = now[:, VIA_SEEN]
         elif mode.startswith("imagined"):
             hold = cfg.candidates.decision_steps
@@ -180,11 +187,12 @@ def main(argv: list[str] | None = None) -> int:
     by_mode = {mode: [r for r in rows if r["mode"] == mode] for mode in modes}
     workers = "1 process, profiled" if args.profile else f"{args.workers} workers"
     print(f"{len(tasks) // len(modes)} units per mode, {time.perf_counter() - start:.0f} s on {workers}")
+    route_cpu = np.mean([r["cpu_s"] for r in by_mode["route"]])
     for mode in modes:
         exposure = np.mean([r["exposure"] for r in by_mode[mode]])
         success = np.mean([r["success"] for r in by_mode[mode]])
         cpu = np.mean([r["cpu_s"] for r in by_mode[mode]])
-        line = f"  {mode:<16} exposure {exposure:.3f} s  success {success:.3f}  CPU {cpu:.2f} s/episode"
+        line = f"  {mode:<16} exposure {exposure:.3f} s  success {success:.3f}  CPU {cpu:.2f} s/episode ({cpu / route_cpu:.1f}x route)"
         if mode != "route":
             d = paired_difference(by_mode[mode], by_mode["route"], 2000, 0)
             line += f"  minus route {d.mean:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}]"

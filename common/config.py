@@ -92,7 +92,9 @@ class CandidateConfig:
     features: str = "lookahead"
     """Feature schema: 'lookahead' (the default: 'exposure' plus the predicted seconds seen and the time of
     the straight route through the candidate to the goal over 15 s), 'detour' (the same with that route around
-    the obstacles instead of through them), 'exposure' (the previous default: the
+    the obstacles instead of through them), 'imagined' (the same names, with that route the hiding tracker's own,
+    imagined, and priced against draws of the enemies' dynamics: `imagine_steps`, `imagine_draws`), 'exposure'
+    (the previous default: the
     SPEC's 16 plus predicted path and cover exposure, cone margin, enemy facing, distance to goal) or
     'paper' (the SPEC's 16); see common/features.py, measured in docs/method.md."""
     feature_heading_spread: tuple[float, ...] = ()
@@ -101,6 +103,11 @@ class CandidateConfig:
     chance of being seen). () = enemies moved on at constant velocity (each the share of times seen): the
     default, and what checkpoints recorded before this option were trained with; -1 0 1 is measured in
     docs/method.md."""
+    imagine_steps: int = 24
+    """imagined features: low-level steps of the hiding tracker simulated per candidate route (24 = 6 s; the
+    route goes straight on to the goal after them; measured in docs/method.md)."""
+    imagine_draws: int = 4
+    """imagined features: draws of the enemies' dynamics each route is priced against (averaged)."""
     wait: bool = False
     """paper: also offer 'wait' in slot 1 (the agent's position; masked while the agent is in the FoV union):
     for H steps the tracker holds wherever the agent is, moving only to leave a cone. Measured in
@@ -788,11 +795,11 @@ _FIELD_RULES: dict[type, dict[str, Any]] = {
         "fov_range": _positive, "ring_range": _at_least(0), "n_rays": _at_least(1),
     },
     CandidateConfig: {
-        "generator": _one_of("cover", "paper"), "features": _one_of("detour", "exposure", "lookahead", "paper"),
+        "generator": _one_of("cover", "paper"), "features": _one_of("detour", "exposure", "imagined", "lookahead", "paper"),
         "max_candidates": _at_least(1), "history": _at_least(1), "history_mode": _one_of("chosen", "tile"),
         "decision_steps": _at_least(1), "ring_points": _at_least(0), "ring_radius": _positive,
         "cover_angles": _at_least(1), "cover_margin": _at_least(0), "cover_range": _at_least(0),
-        "max_detour": _at_least(0),
+        "max_detour": _at_least(0), "imagine_steps": _at_least(1), "imagine_draws": _at_least(1),
     },
     RewardConfig: {"gamma": _up_to_one, "shaping": _one_of("goal", "paper")},
     TrackerConfig: {
@@ -804,7 +811,7 @@ _FIELD_RULES: dict[type, dict[str, Any]] = {
     ZenohConfig: {"namespace": _rule(lambda v: v.strip("/"), "must not be empty"), "mode": _one_of("peer", "client")},
     EnvConfig: {"tracker": _one_of(*TRACKERS)},
     ModelConfig: {
-        "arch": _one_of("dtqn", "lstm"), "features": _one_of("detour", "exposure", "lookahead", "paper"), "n_features": _at_least(1), "history": _at_least(1), "d_model": _at_least(1),
+        "arch": _one_of("dtqn", "lstm"), "features": _one_of("detour", "exposure", "imagined", "lookahead", "paper"), "n_features": _at_least(1), "history": _at_least(1), "d_model": _at_least(1),
         "n_layers": _at_least(1), "n_heads": _at_least(1), "dim_feedforward": _at_least(1),
         "dropout": _below_one,
     },

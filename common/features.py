@@ -14,23 +14,30 @@
   (docs/method.md): `via_seen`, the expected seconds seen within the next `VIA_TIMES` going straight toward the
   candidate at the speed cap for one decision period (or until there), then straight to the goal, with the
   enemies on the heading hypotheses `VIA_SPREAD`; `via_time`, that route's time to the goal (s).
+- `imagined`: the lookahead schema's names, with via_seen and via_time priced on the route the hiding tracker
+  itself would take (one decision period at the candidate, then at the goal; `CandidateConfig.imagine_steps`
+  simulated, straight on after) against `CandidateConfig.imagine_draws` draws of the enemies' own dynamics
+  (actors/imagination.py makes both: an `Imagined`); what the rollout oracle knows of the world, without
+  the simulator (docs/method.md).
 - `detour`: the lookahead schema with the route's second leg around the obstacles (the shortest path that
   keeps `DETOUR_CLEARANCE` off their corners) instead of through them, where a straight line is hidden and
   short for nothing.
 
 Pure functions of what the robot knows (its pose, the goal, obstacle polygons, enemy states), shared by the
-2D actors and the 3D bridge so both feed the DTQN the same numbers.
+2D actors and the 3D bridge so both feed the DTQN the same numbers; the imagined schema's routes and enemy
+futures come in from actors/imagination.py, priced here.
 """
 
 from __future__ import annotations
 
 import functools
 from collections import deque
+from dataclasses import dataclass
 
 import numpy as np
 
 from common.candidates import Candidates
-from common.geometry import EnemyState, HeadingHypotheses, Obstacles, predicted_seen, seen_by
+from common.geometry import EnemyState, HeadingHypotheses, Obstacles, predicted_seen, seen_by, seen_by_tracks
 
 FEATURE_NAMES = (
     "x", "y", "vx", "vy", "gx-x", "gy-y", "d_goal", "cx", "cy", "cx-x", "cy-y", "d_cand",
@@ -41,7 +48,7 @@ EXPOSURE_FEATURE_NAMES = FEATURE_NAMES + ("path_seen", "stay_seen", "cone_margin
 LOOKAHEAD_FEATURE_NAMES = EXPOSURE_FEATURE_NAMES + ("via_seen", "via_time")
 FEATURE_SCHEMAS: dict[str, tuple[str, ...]] = {
     "paper": FEATURE_NAMES, "exposure": EXPOSURE_FEATURE_NAMES, "lookahead": LOOKAHEAD_FEATURE_NAMES,
-    "detour": LOOKAHEAD_FEATURE_NAMES,
+    "detour": LOOKAHEAD_FEATURE_NAMES, "imagined": LOOKAHEAD_FEATURE_NAMES,
 }
 """Feature names by schema name; a checkpoint records its schema's name and names."""
 FEATURE_TIMES = tuple(0.5 * j for j in range(1, 11))
@@ -54,6 +61,26 @@ about 44 degrees, which one constant-velocity track ignores; these three priced 
 (docs/method.md)."""
 DETOUR_CLEARANCE = 0.5
 """How far (m) the detour schema's routes keep off the obstacles' corners: the agent's radius and 0.2 m."""
+ROUTE_SCHEMAS = ("lookahead", "detour", "imagined")
+"""The schemas whose via_seen and via_time price a route through the candidate."""
+
+
+@dataclass(frozen=True)
+class Imagined:
+    """The imagined schema's routes and enemy futures for one decision (actors/imagination.py)."""
+
+    slots: np.ndarray
+    """(N,) the candidate slots imagined (the valid ones); the others get via_seen = via_time = 0."""
+    points: np.ndarray
+    """(N, T, 2) where each slot's route is at `VIA_TIMES`."""
+    arrive: np.ndarray
+    """(N,) when each route reaches the goal (s)."""
+    tracks: np.ndarray
+    """(D, T, M, 2) the enemies' positions at `VIA_TIMES` in each of D draws of their dynamics."""
+    headings: np.ndarray
+    """(D, T, M) their headings there."""
+
+
 #: cone_margin is clipped to +-this (m): farther from every sector than this is as safe as it gets.
 MARGIN_CLIP = 5.0
 
@@ -100,11 +127,12 @@ def candidate_features(
     hypotheses: HeadingHypotheses | None = None,
     leg_seconds: float | None = None,
     via: HeadingHypotheses | None = None,
+    imagined: Imagined | None = None,
 ) -> np.ndarray:
     """(C, F) float32 features of `schema` in its order; padded slots are zeros. The exposure schema also
     needs the enemies' velocities and the speed cap, and predicts with `hypotheses` (`feature_hypotheses`;
     None = constant velocity); the lookahead schema also needs the decision period `leg_seconds` and its
-    hypotheses `via` (`via_hypotheses`).
+    hypotheses `via` (`via_hypotheses`); the imagined schema, instead of those two, its `imagined` routes.
 
     n_vis and d_min_enemy are measured at each candidate's approach point (SPEC section 2): a centroid lies
     inside its own obstacle, so nothing ever sees it. `occluders` are the obstacles (an `Obstacles`, or their
@@ -135,7 +163,11 @@ def candidate_features(
         if enemy_velocity is None:
             raise ValueError(f"the {schema!r} feature schema needs enemy_velocity")
         parts = [f, exposure_features(agent_pos, goal, cands, enemies, enemy_velocity, occluders, v_max, hypotheses)]
-        if schema in ("lookahead", "detour"):
+        if schema == "imagined":
+            if imagined is None:
+                raise ValueError("the 'imagined' feature schema needs the imagined routes (actors/imagination.py)")
+            parts.append(imagined_features(imagined, C, enemies, occluders))
+        elif schema in ("lookahead", "detour"):
             if leg_seconds is None or via is None:
                 raise ValueError(f"the {schema!r} feature schema needs leg_seconds and via")
             detour = schema == "detour"
@@ -225,6 +257,23 @@ def via_features(
     if enemies.count:
         seen = via.seen_chance(points, enemies, enemy_velocity, occluders)
         out[:, 0] = (seen * (times[None] <= arrive[:, None])).sum(axis=1) * (times[1] - times[0])
+    return out
+
+
+def imagined_features(imagined: Imagined, count: int, enemies: EnemyState, occluders: Obstacles | np.ndarray) -> np.ndarray:
+    """(count, 2) via_seen and via_time of the imagined schema: the seconds each imagined route is seen
+    before it arrives (sector or ring, line of sight), averaged over the enemy draws, and its arrival time."""
+    out = np.zeros((count, 2))
+    slots = imagined.slots
+    out[slots, 1] = imagined.arrive
+    if enemies.count and len(slots):
+        times = np.asarray(VIA_TIMES)
+        before = times[None] <= imagined.arrive[:, None]
+        seen = [
+            (seen_by_tracks(imagined.points, tracks, headings, enemies.aperture, enemies, occluders).any(axis=2) & before).sum(axis=1)
+            for tracks, headings in zip(imagined.tracks, imagined.headings, strict=True)
+        ]  # fmt: skip
+        out[slots, 0] = np.mean(seen, axis=0) * (times[1] - times[0])
     return out
 
 

@@ -175,7 +175,7 @@ class RecordingSelector:
         return choice
 
 
-@pytest.mark.parametrize("schema", ["exposure", "lookahead"])
+@pytest.mark.parametrize("schema", ["exposure", "lookahead", "imagined"])
 def test_dtqn_weights_file_loads_and_drives_valid_decisions(tmp_path, schema: str) -> None:
     torch.manual_seed(3)
     width = len(feature_names(schema))
@@ -214,10 +214,14 @@ def test_dtqn_weights_file_loads_and_drives_valid_decisions(tmp_path, schema: st
         assert np.allclose(obs["obs"][valid, -1, 0:2], obs["obs"][0, -1, 0:2])  # each candidate row: the robot's x, y
         chances = obs["obs"][valid, -1, 16:18]  # path_seen, stay_seen: mean chances
         assert ((chances >= 0) & (chances <= 1)).all()
-        if schema == "lookahead":  # the goal's route is the straight line: its time is d_goal at the speed cap
+        if schema != "exposure":
             via_seen, via_time = obs["obs"][valid, -1, 21], obs["obs"][0, -1, 22]
             assert ((via_seen >= 0) & (via_seen <= 15)).all()
-            assert via_time == pytest.approx(obs["obs"][0, -1, 6] / cfg.v_ref, rel=1e-5)
+            straight = obs["obs"][0, -1, 6] / cfg.v_ref
+            if schema == "lookahead":  # the goal's route is the straight line: its time is d_goal at the speed cap
+                assert via_time == pytest.approx(straight, rel=1e-5)
+            else:  # the tracker's own route to the goal, imagined: no faster than that line into the goal's disc
+                assert via_time >= straight - cfg.goal_radius / cfg.v_ref - cfg.period
 
 
 def test_dtqn_selector_reports_unusable_weights(tmp_path) -> None:

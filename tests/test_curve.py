@@ -34,7 +34,7 @@ def test_the_learner_keeps_snapshots_and_the_curve_measures_them(tmp_path):
 
     out = tmp_path / "curve"
     argv = ["--run-dir", str(run_dir), "--out", str(out), "--maps", "100", "102", "--episodes", "1",
-            "--references", "goal", "--workers", "1"]  # fmt: skip
+            "--references", "goal", "straight=goal", "--workers", "1"]  # fmt: skip
     assert main(argv) == 0
     with open(out / "curve.csv", newline="") as f:
         rows = list(csv.DictReader(f))
@@ -42,7 +42,7 @@ def test_the_learner_keeps_snapshots_and_the_curve_measures_them(tmp_path):
     first = float(rows[0]["ratio"])
     assert float(rows[0]["paired"]) == 0.0 and (first == 1.0 or math.isnan(first))  # nan: never seen on 2 units
     text = (out / "summary.md").read_text()
-    assert "| goal |" in text and "target" in text and (out / "curve.png").stat().st_size > 0
+    assert "| goal |" in text and "| straight |" in text and "target" in text  # a reference under its own name and (out / "curve.png").stat().st_size > 0
     assert len((out / "eval" / "episodes-haven-u45.csv").read_text().splitlines()) == 1 + 2  # header and one per map
     assert main(argv) == 0  # a rerun resumes: nothing is run again, the same table
 

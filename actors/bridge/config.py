@@ -158,6 +158,8 @@ class BridgeConfig:
     """Low-level tracker: 'hiding' (the default's, actors/tracker.py) or 'pf' (the paper's potential field)."""
     hiding: TrackerConfig = dataclasses.field(default_factory=TrackerConfig)
     """The hiding tracker's settings, as in training."""
+    seed: int = 0
+    """Seeds the one random draw the bridge makes: the enemy futures of the 'imagined' feature schema."""
 
     def __post_init__(self) -> None:
         if self.goal is not None:  # a TOML file gives a list

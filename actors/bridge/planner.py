@@ -29,6 +29,7 @@ from actors.bridge.config import BridgeConfig
 from actors.bridge.enemies import EnemyReport, no_enemies
 from actors.bridge.polygen import PersistenceFilter, polygen
 from actors.controller import PotentialFieldController
+from actors.imagination import Imagination
 from actors.policies.goal import GoalPolicy
 from actors.tracker import HidingTracker
 from common.candidates import centroids, make_candidates, subgoal_reached, tracking_target
@@ -155,6 +156,9 @@ class BridgePlanner:
         self.persistence = PersistenceFilter(cfg.t_pers, cfg.persistence_window, cfg.match_distance, cfg.match_iou)
         self.controller = PotentialFieldController(pipeline.controller, cfg.v_ref, cfg.agent_radius, cfg.bounds)
         self.tracker = HidingTracker(pipeline.hiding) if pipeline.tracker == "hiding" else None
+        # The imagined features' enemy draws; their world is the tracker's, with the bridge's enemies and goal.
+        self.imagine_rng = np.random.default_rng([cfg.seed, 0x494D4147])
+        self.imagine_world = dataclasses.replace(pipeline.world, enemy_speed=cfg.enemy_speed, goal_radius=cfg.goal_radius)
         self.periods = 0
         self.history = History(self.candidates.history, self.candidates.history_mode)
         self.goal: np.ndarray | None = None if cfg.goal is None else np.array(cfg.goal, dtype=float)
@@ -275,10 +279,16 @@ class BridgePlanner:
             cc, pos, self.goal, self.obstacles, self.obstacle_centroids, union, cfg.agent_radius, enemies, enemy_vel,
             cfg.bounds,
         )  # fmt: skip
+        imagined = None
+        if cc.features == "imagined":  # perceived obstacles change every frame: a new imagination each decision
+            imagination = Imagination(self.pipeline.hiding, self.imagine_world, self.obstacles, cc.imagine_steps,
+                                      cc.imagine_draws, self.imagine_rng)  # fmt: skip
+            slots = np.flatnonzero(cands.mask)
+            imagined = imagination(slots, pos, vel, cands.approach[slots], self.goal, enemies, enemy_vel, cc.decision_steps)
         features = candidate_features(
             pos, vel, self.goal, cands, enemies, self.obstacles, len(seeing) > 0, cc.features, enemy_vel, cfg.v_ref,
             feature_hypotheses(tuple(cc.feature_heading_spread), self.pipeline.world.enemy_turn_std, cfg.period),
-            cc.decision_steps * cfg.period, via_hypotheses(self.pipeline.world.enemy_turn_std, cfg.period),
+            cc.decision_steps * cfg.period, via_hypotheses(self.pipeline.world.enemy_turn_std, cfg.period), imagined,
         )  # fmt: skip
         seq, pad = self.history.build(features)
         obs = {"obs": seq, "obs_mask": cands.mask.astype(np.uint8), "pad_mask": pad}

@@ -140,12 +140,15 @@ class Clearance:
         return np.minimum(np.minimum(x - x0, x1 - x), np.minimum(y - y0, y1 - y)) - WALL_RADIUS
 
     def __call__(self, points: np.ndarray, centre: np.ndarray | None = None, reach: float = math.inf) -> np.ndarray:
-        """Signed clearance of points (..., 2); obstacles farther than `reach` from `centre` are ignored."""
+        """Signed clearance of points (..., 2); obstacles farther than `reach` from `centre` (one (2,), or
+        every one of (N, 2)) are ignored."""
         points = np.asarray(points, dtype=float)
         pts = np.ascontiguousarray(points.reshape(-1, 2))
         near = np.ones(len(self._centre), dtype=bool)
         if centre is not None and math.isfinite(reach):
-            near = np.hypot(*(self._centre - np.asarray(centre, dtype=float)).T) - self._radius <= reach
+            centres = np.asarray(centre, dtype=float).reshape(-1, 1, 2)
+            gaps = np.hypot(*np.moveaxis(self._centre[None] - centres, -1, 0)) - self._radius
+            near = (gaps <= reach).any(axis=0)
         return _clearance(
             pts, *self.bounds, WALL_RADIUS, near, self._starts, self._ax, self._ay, self._ex, self._ey, self._ee
         ).reshape(points.shape[:-1])

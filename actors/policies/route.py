@@ -11,13 +11,9 @@ from typing import Any
 import numpy as np
 
 from common.config import EnvConfig
-from common.features import LOOKAHEAD_FEATURE_NAMES
+from common.features import LOOKAHEAD_FEATURE_NAMES, ROUTE_SCHEMAS
 
 VIA_SEEN, VIA_TIME = LOOKAHEAD_FEATURE_NAMES.index("via_seen"), LOOKAHEAD_FEATURE_NAMES.index("via_time")
-
-
-ROUTE_SCHEMAS = ("lookahead", "detour")
-"""The feature schemas that price a route (via_seen, via_time)."""
 
 
 class RoutePolicy:
@@ -25,7 +21,8 @@ class RoutePolicy:
         """
         Args:
             w_time: weight of the route's time to the goal (s) against its predicted seconds seen.
-            features: the schema whose routes it prices: 'lookahead' (straight) or 'detour' (around the obstacles).
+            features: the schema whose routes it prices: 'lookahead' (straight), 'detour' (around the obstacles)
+                or 'imagined' (the hiding tracker's own route against draws of the enemy dynamics).
         """
         if not w_time >= 0:
             raise ValueError(f"need w_time >= 0, got {w_time}")
