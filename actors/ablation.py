@@ -48,8 +48,14 @@ def constant_velocity_features(env: EnvConfig) -> EnvConfig:
     return _candidates(env, feature_heading_spread=())
 
 
+def lookahead_features(env: EnvConfig) -> EnvConfig:
+    """The previous default's features: via_seen and via_time priced on straight routes against the heading
+    hypotheses instead of the tracker's imagined route against draws of the enemy dynamics."""
+    return _candidates(env, features="lookahead")
+
+
 def exposure_features(env: EnvConfig) -> EnvConfig:
-    """The previous default's 21 features: the route's 15 s lookahead (`via_seen`, `via_time`) left out."""
+    """An earlier default's 21 features: the route's 15 s lookahead (`via_seen`, `via_time`) left out."""
     return _candidates(env, features="exposure")
 
 
@@ -66,8 +72,9 @@ ROWS: tuple[tuple[str, str, Callable[[EnvConfig], EnvConfig], str], ...] = (
     ("paper+hiding", "paper, with the hiding tracker", lambda e: dataclasses.replace(paper_env(e), tracker="hiding"), ""),
     ("paper+cover", "paper, with the cover candidates", lambda e: _candidates(paper_env(e), **COVER), ""),
     ("paper+H8", "paper, with H = 8", lambda e: _candidates(paper_env(e), decision_steps=8), ""),
-    ("default", "the default (hiding tracker with heading hypotheses, H = 8, lookahead features, goal shaping; the paper's candidates)", lambda e: e, "haven"),
-    ("default-exposure", "default, with the exposure features (no route lookahead: the previous default)", exposure_features, "haven"),
+    ("default", "the default (hiding tracker with heading hypotheses, H = 8, imagined features, goal shaping; the paper's candidates)", lambda e: e, "haven"),
+    ("default-imagined", "default, with the lookahead features (straight routes on heading hypotheses: the previous default)", lookahead_features, "haven"),
+    ("default-exposure", "default, with the exposure features (no route lookahead: an earlier default)", exposure_features, "haven"),
     ("default-pf", "default, with the potential field", lambda e: dataclasses.replace(e, tracker="pf"), ""),
     ("default-H20", "default, with H = 20", lambda e: _candidates(e, decision_steps=20), ""),
     ("default+cover", "default, with the cover candidates (C = 15)", lambda e: _candidates(e, **COVER), "haven"),

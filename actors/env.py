@@ -68,8 +68,6 @@ class HavenNavEnv(SMDPEnv):
         if self.config.tracker not in TRACKERS:
             raise ValueError(f"unknown tracker {self.config.tracker!r}; known: {', '.join(TRACKERS)}")
         self.n_features = len(feature_names(cc.features))
-        if cc.features == "imagined" and self.config.tracker != "hiding":
-            raise ValueError(f"the 'imagined' feature schema imagines the hiding tracker's routes, not the {self.config.tracker!r} tracker's")
         self.map_seeds = None if map_seeds is None else list(map_seeds)
         if tracker is None and self.config.tracker == "hiding":
             tracker = HidingTracker(self.config.hiding)

@@ -13,6 +13,9 @@ drifts). `Imagination` gives a selector both from what the robot knows, without 
 - `enemy_futures`: `draws` draws of the world's enemy dynamics (`actors.world.enemy_step`, fresh heading
   noise from the generator it is given) over the 15 s of `VIA_TIMES`, shared by every candidate.
 
+The routes are the hiding tracker's whichever tracker drives (the potential field of a `tracker = "pf"`
+pipeline, lstm-mpc's MPPI): there they model where the robot goes rather than replay its controller.
+
 bench/route_knowledge.py measured the same pricing with a pymunk clone per candidate (1.6 s of CPU per
 episode); this one is what an actor can afford, measured in docs/method.md.
 """

@@ -7,14 +7,16 @@ Loops (each on evaluation-style maps, fixed seeds, resets included; exposure is 
   enemies, exposure, metrics: what every method pays);
 - pf-fov: the PF + predicted-FoV baseline (the world plus HAVEN's controller every step);
 - hiding: the world plus the default's hiding tracker (actors/tracker.py) every step, aimed at the goal;
-- env: `HavenNavEnv` in the default pipeline (hiding tracker; the paper's candidates, lookahead features and
+- env: `HavenNavEnv` in the default pipeline (hiding tracker; the paper's candidates, imagined features and
   history every H = 8 steps) and in the paper's (potential field; visibility polygons, candidates, features and
   history every H = 20 steps), always choosing the goal, and choosing uniformly among the valid candidates
   (what a training actor at epsilon 1 does).
 - env drift-features: the default pipeline with the features predicted along the tracker's heading
   hypotheses (`--actor.env.candidates.feature-heading-spread -1 0 1`), with its ratio to the default's;
-- env exposure-features: the default pipeline with the previous default's schema (`--actor.env.candidates.features
+- env exposure-features: the default pipeline with an earlier default's schema (`--actor.env.candidates.features
   exposure`: without the route's predicted exposure over 15 s), with its ratio to the default's;
+- env lookahead-features: the default pipeline with the previous default's schema (`--actor.env.candidates.features
+  lookahead`: straight routes on heading hypotheses instead of the imagined ones), with its ratio to the default's;
 - env detour-features: the default pipeline with the route priced around the obstacles (`--actor.env.candidates.features
   detour`), with its ratio to the default's.
 Per tier (common/world_presets.py, docs/tiers.md): the world floor, pf-fov, the hiding tracker and the env's
@@ -371,9 +373,10 @@ def main(argv: list[str] | None = None) -> int:
     drift = dataclasses.replace(cfg, candidates=dataclasses.replace(cfg.candidates, feature_heading_spread=(-1.0, 0.0, 1.0)))
     exposure = dataclasses.replace(cfg, candidates=dataclasses.replace(cfg.candidates, features="exposure"))
     detour = dataclasses.replace(cfg, candidates=dataclasses.replace(cfg.candidates, features="detour"))
+    lookahead = dataclasses.replace(cfg, candidates=dataclasses.replace(cfg.candidates, features="lookahead"))
     pipelines = (
         ("default", cfg), ("paper", paper_env(cfg)), ("drift-features", drift), ("exposure-features", exposure),
-        ("detour-features", detour),
+        ("detour-features", detour), ("lookahead-features", lookahead),
     )  # fmt: skip
     rates: dict[tuple[str, bool], float] = {}
     for pipeline, env_cfg in pipelines:

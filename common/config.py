@@ -89,14 +89,14 @@ class CandidateConfig:
     """Candidate generator: 'paper' (obstacle centroids + goal, SPEC section 2; the default, as the cover
     points buy nothing over it with the hiding tracker, docs/method.md) or 'cover' (the goal, the least-seen
     point around each of the nearest obstacles, a ring of free-space points); see common/candidates.py."""
-    features: str = "lookahead"
-    """Feature schema: 'lookahead' (the default: 'exposure' plus the predicted seconds seen and the time of
-    the straight route through the candidate to the goal over 15 s), 'detour' (the same with that route around
-    the obstacles instead of through them), 'imagined' (the same names, with that route the hiding tracker's own,
-    imagined, and priced against draws of the enemies' dynamics: `imagine_steps`, `imagine_draws`), 'exposure'
-    (the previous default: the
-    SPEC's 16 plus predicted path and cover exposure, cone margin, enemy facing, distance to goal) or
-    'paper' (the SPEC's 16); see common/features.py, measured in docs/method.md."""
+    features: str = "imagined"
+    """Feature schema: 'imagined' (the default: 'lookahead''s names, with the route through the candidate the
+    hiding tracker's own, imagined, and priced against draws of the enemies' dynamics: `imagine_steps`,
+    `imagine_draws`), 'lookahead' (the previous default: 'exposure' plus the predicted seconds seen and the
+    time of the straight route through the candidate to the goal over 15 s), 'detour' (that route around the
+    obstacles instead of through them), 'exposure' (an earlier default: the SPEC's 16 plus predicted path and
+    cover exposure, cone margin, enemy facing, distance to goal) or 'paper' (the SPEC's 16); see
+    common/features.py, measured in docs/method.md."""
     feature_heading_spread: tuple[float, ...] = ()
     """exposure features: the enemy heading hypotheses path_seen and stay_seen predict with, in standard
     deviations of the world's heading drift, as the hiding tracker's `heading_spread` (then each is a mean
@@ -292,11 +292,11 @@ class ModelConfig:
     arch: str = "dtqn"
     """'dtqn' (HAVEN's transformer) or 'lstm' (the LSTM baselines: d_model = LSTM width, n_layers = stacked
     LSTM layers, dim_feedforward = head width, n_heads unused); see common/lstm_model.py."""
-    features: str = "lookahead"
+    features: str = "imagined"
     """Feature schema the network reads (common/features.py): its names fix the normalization. The learner
     sets it (and n_features) from the env its method trains in."""
     n_features: int = 23
-    """Per-candidate feature size: the schema's length (exposure 21, lookahead 23, paper 16)."""
+    """Per-candidate feature size: the schema's length (exposure 21, lookahead, detour and imagined 23, paper 16)."""
     history: int = 3
     """k: sequence length; must equal CandidateConfig.history."""
     d_model: int = 64

@@ -1,7 +1,7 @@
 """Per-candidate feature schemas and the k-step history (SPEC sections 2 and 7).
 
 - `paper`: the SPEC's 16-D schema, exactly as section 2 writes it.
-- `exposure` (the previous default): those 16, then five that see what decides exposure (the paper's are blind to
+- `exposure` (an earlier default): those 16, then five that see what decides exposure (the paper's are blind to
   it: n_vis is 0 for every candidate the FoV mask lets through, and no enemy heading or velocity enters):
   `path_seen`, the mean chance over the next `FEATURE_TIMES` that the agent, going straight to the candidate
   at the speed cap, is seen (only the times still under way), with the enemies moved along the hiding
@@ -10,11 +10,11 @@
   one of those times (how good a cover it is); `cone_margin`, the distance from the candidate to the nearest enemy sector (negative inside one);
   `enemy_facing`, the cosine between the nearest enemy's heading and its direction to the candidate;
   `d_cand_goal`, the candidate's distance to the goal.
-- `lookahead` (the default): the exposure schema, then two that price the whole route the way the rollout oracle does
+- `lookahead` (the previous default): the exposure schema, then two that price the whole route the way the rollout oracle does
   (docs/method.md): `via_seen`, the expected seconds seen within the next `VIA_TIMES` going straight toward the
   candidate at the speed cap for one decision period (or until there), then straight to the goal, with the
   enemies on the heading hypotheses `VIA_SPREAD`; `via_time`, that route's time to the goal (s).
-- `imagined`: the lookahead schema's names, with via_seen and via_time priced on the route the hiding tracker
+- `imagined` (the default): the lookahead schema's names, with via_seen and via_time priced on the route the hiding tracker
   itself would take (one decision period at the candidate, then at the goal; `CandidateConfig.imagine_steps`
   simulated, straight on after) against `CandidateConfig.imagine_draws` draws of the enemies' own dynamics
   (actors/imagination.py makes both: an `Imagined`); what the rollout oracle knows of the world, without

@@ -20,12 +20,15 @@ def settings_read(env: EnvConfig, own_tracker: bool = False) -> dict[str, Any]:
     """`env` as a dict without the settings a subgoal method in it does not read, so they cannot tell two
     pipelines apart: the hiding tracker's (`hiding`) when that tracker does not drive the method (under the
     potential field, or for a method with a tracker of its own, as lstm-mpc's MPPI), and the features' heading
-    hypotheses (`candidates.feature_heading_spread`) when the features predict no exposure (the paper's)."""
+    hypotheses (`candidates.feature_heading_spread`) when the features predict no exposure (the paper's), and
+    the imagination's (`candidates.imagine_steps`, `imagine_draws`) under any schema but 'imagined'."""
     read = to_dict(env)
     if env.tracker != "hiding" or own_tracker:
         del read["hiding"]
     if env.candidates.features == "paper":
         del read["candidates"]["feature_heading_spread"]
+    if env.candidates.features != "imagined":
+        del read["candidates"]["imagine_steps"], read["candidates"]["imagine_draws"]
     return read
 
 

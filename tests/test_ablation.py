@@ -28,8 +28,10 @@ def test_rows_change_one_thing_each_against_their_anchor():
     assert envs["default+exposed6"] == _reward(default, w_exposed=6.0, w_collision=15.0)
     assert envs["default+3step"] == envs["default+target2000"] == default  # training options: same pipeline
     exposure = envs["default-exposure"]
-    assert (default.candidates.features, exposure.candidates.features) == ("lookahead", "exposure")
-    assert _candidates(exposure, features="lookahead") == default, "only the feature schema differs"
+    assert (default.candidates.features, exposure.candidates.features) == ("imagined", "exposure")
+    assert _candidates(exposure, features="imagined") == default, "only the feature schema differs"
+    lookahead = envs["default-imagined"]
+    assert lookahead.candidates.features == "lookahead" and _candidates(lookahead, features="imagined") == default
     drift = envs["default-exposure+drift-features"]
     assert drift.candidates.feature_heading_spread == drift.hiding.heading_spread == (-1.0, 0.0, 1.0)
     assert _candidates(drift, feature_heading_spread=()) == exposure, "only the features' prediction differs"

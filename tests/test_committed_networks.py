@@ -23,8 +23,16 @@ def k1(env: EnvConfig) -> EnvConfig:
     return dataclasses.replace(env, candidates=dataclasses.replace(env.candidates, history=1))
 
 
+def lookahead(env: EnvConfig) -> EnvConfig:
+    return dataclasses.replace(env, candidates=dataclasses.replace(env.candidates, features="lookahead"))
+
+
 # name: (method, the pipeline it was trained in)
-CLAIMS = {"haven-la-seed0.pt": ("haven", EnvConfig()), "haven-k1-la-seed0.pt": ("haven-k1", k1(EnvConfig()))}
+CLAIMS = {
+    "haven-im-seed0.pt": ("haven", EnvConfig()),
+    "haven-la-seed0.pt": ("haven", lookahead(EnvConfig())),
+    "haven-k1-la-seed0.pt": ("haven-k1", k1(lookahead(EnvConfig()))),
+}
 
 
 def test_every_network_in_git_is_claimed_here():

@@ -135,13 +135,11 @@ def test_env_with_the_imagined_schema_is_reproducible_and_route_reads_it():
     assert metrics["success"] == 1.0
 
 
-def test_the_imagined_schema_needs_its_routes_and_the_hiding_tracker():
+def test_the_imagined_schema_needs_its_routes():
     env = HavenNavEnv(IMAGINED)
     env.reset(options={"map_seed": 0, "episode_seed": 0})
     w = env.world
     with pytest.raises(ValueError, match="imagined routes"):
         candidate_features(w.position, w.velocity, w.goal, env.cands, w.enemies, w.obstacles, False, "imagined", w.enemy_velocity)
-    with pytest.raises(ValueError, match="hiding tracker"):
-        HavenNavEnv(dataclasses.replace(IMAGINED, tracker="pf"))
     with pytest.raises(ValueError, match="imagine_steps"):
         Imagination(TrackerConfig(), w.cfg, w.obstacles, 0, 1, np.random.default_rng(0))
