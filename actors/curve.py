@@ -53,14 +53,14 @@ class CurveConfig:
     the evaluation maps 0..99."""
     episodes: int = 3
     """Episodes per map."""
-    references: tuple[str, ...] = ("goal", "route", "dwa", "oracle")
+    references: tuple[str, ...] = ("goal", "route", "route-imagined=route", "dwa", "oracle")
     """Reference methods run in the snapshots' pipeline on the same units: the tracker alone, the best
-    deployable baselines (the hand-written rule over the lookahead features; DWA, the least-seen planner)
-    and the oracle (uses the simulator). NAME=METHOD runs METHOD under its own name, e.g.
-    route-imagined=route with --option route-imagined.features=imagined."""
-    option: tuple[str, ...] = ("oracle.lookahead=20",)
-    """Constructor options of the references as NAME.KEY=VALUE (the default: the tables' oracle); those of
-    a name that is not among the references are left out."""
+    deployable baselines (the hand-written rule over the lookahead features and over the imagined ones;
+    DWA, the least-seen planner) and the oracle (uses the simulator). NAME=METHOD runs METHOD under the
+    name NAME (with its own --option NAME.KEY=VALUE)."""
+    option: tuple[str, ...] = ("oracle.lookahead=20", "route-imagined.features=imagined")
+    """Constructor options of the references as NAME.KEY=VALUE (the default: the tables' oracle, and route
+    over the imagined features); those of a name that is not among the references are left out."""
     workers: int = 2
     """Worker processes of the evaluation."""
 
