@@ -215,11 +215,9 @@ class HavenNavEnv(SMDPEnv):
         self.cands = cands
         imagined = None
         if self.imagination is not None:
-            slots = np.flatnonzero(cands.mask)
             imagined = self.imagination(
-                slots, pos, world.velocity, cands.approach[slots], world.goal, world.enemies, world.enemy_velocity,
-                cc.decision_steps,
-            )  # fmt: skip
+                cands, pos, world.velocity, world.goal, world.enemies, world.enemy_velocity, cc.decision_steps
+            )
         self.features = candidate_features(
             pos, world.velocity, world.goal, cands, world.enemies, world.obstacles, len(world.seeing) > 0,
             cc.features, world.enemy_velocity, world.cfg.v_max,

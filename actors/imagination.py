@@ -28,6 +28,7 @@ import numpy as np
 
 from actors.tracker import HidingTracker
 from actors.world import enemy_step
+from common.candidates import Candidates
 from common.config import TrackerConfig, WorldConfig
 from common.features import VIA_TIMES, Imagined
 from common.geometry import EnemyState, Obstacles
@@ -63,19 +64,19 @@ class Imagination:
 
     def __call__(
         self,
-        slots: np.ndarray,
+        cands: Candidates,
         position: np.ndarray,
         velocity: np.ndarray,
-        approach: np.ndarray,
         goal: np.ndarray,
         enemies: EnemyState,
         enemy_velocity: np.ndarray,
         hold: int,
     ) -> Imagined:
-        """The `Imagined` of the candidates in `slots`, whose approach points are `approach` (N, 2)."""
-        points, arrive = self.routes(position, velocity, approach, goal, enemies, enemy_velocity, hold)
+        """The `Imagined` of the valid candidates (the others cannot be chosen)."""
+        slots = np.flatnonzero(cands.mask)
+        points, arrive = self.routes(position, velocity, cands.approach[slots], goal, enemies, enemy_velocity, hold)
         tracks, headings = self.enemy_futures(enemies)
-        return Imagined(np.asarray(slots, dtype=int), points, arrive, tracks, headings)
+        return Imagined(slots, points, arrive, tracks, headings)
 
     def routes(
         self,

@@ -118,9 +118,8 @@ def imagined_route(env: HavenNavEnv, tracker: HidingTracker, c: int, hold: int, 
 def episode(task: tuple[str, int, int, int, int]) -> dict:
     mode, map_seed, episode_seed, samples, imagine = task
     cpu = time.process_time()
-    cfg = EnvConfig()
-    if mode == "features":
-        cfg.candidates = dataclasses.replace(cfg.candidates, features="imagined")
+    cfg = EnvConfig()  # every mode reads the lookahead schema (route's), but `features` the imagined one
+    cfg.candidates = dataclasses.replace(cfg.candidates, features="imagined" if mode == "features" else "lookahead")
     env = HavenNavEnv(cfg)
     obs, info = env.reset(options={"map_seed": map_seed, "episode_seed": episode_seed})
     fresh = np.random.default_rng([map_seed, episode_seed, 99])

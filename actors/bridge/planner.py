@@ -283,8 +283,7 @@ class BridgePlanner:
         if cc.features == "imagined":  # perceived obstacles change every frame: a new imagination each decision
             imagination = Imagination(self.pipeline.hiding, self.imagine_world, self.obstacles, cc.imagine_steps,
                                       cc.imagine_draws, self.imagine_rng)  # fmt: skip
-            slots = np.flatnonzero(cands.mask)
-            imagined = imagination(slots, pos, vel, cands.approach[slots], self.goal, enemies, enemy_vel, cc.decision_steps)
+            imagined = imagination(cands, pos, vel, self.goal, enemies, enemy_vel, cc.decision_steps)
         features = candidate_features(
             pos, vel, self.goal, cands, enemies, self.obstacles, len(seeing) > 0, cc.features, enemy_vel, cfg.v_ref,
             feature_hypotheses(tuple(cc.feature_heading_spread), self.pipeline.world.enemy_turn_std, cfg.period),
