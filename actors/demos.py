@@ -1,11 +1,14 @@
-"""`python -m actors.demos`: record the oracle's decisions on training maps, to seed training (DQfD).
+"""`python -m actors.demos`: record a demonstrator's decisions on training maps, to seed training (DQfD).
 
-The demonstrator is the fair oracle (SPEC section 8): at each decision it clones the world with fresh enemy
-noise and tries every valid candidate, so it knows the present and the dynamics, never the future. Its
+Two demonstrators. The fair oracle (SPEC section 8, the default): at each decision it clones the world with
+fresh enemy noise and tries every valid candidate, so it knows the present and the dynamics, never the
+future; its choices depend on what the network cannot see. Route (actors/policies/route.py): the
+hand-written rule over the actor's own feature schema, so its choices are a function of the network's
+input, learnable by construction, and about 0.7 CPU s per episode. Its
 episodes are drawn like a training actor's (training map seeds, the widened obstacle and enemy counts, the
 env the method trains in) from ``seed``, and every decision becomes one transition in the learner's replay
 layout (the training actors' adder, n = 1). The file (common/demo_file.py) holds them with a
-``meta`` record of the pipeline, the config and the oracle's own success and exposure, and
+``meta`` record of the pipeline, the config and the demonstrator's own success and exposure, and
 ``run-demos.json`` (config, git revision, packages) goes beside it. The learner reads it with
 ``--demos.path`` (learner/demos.py) and checks it fits the run. The oracle tries every candidate at every
 decision: 1,500 episodes of the default world's training ranges took 7 minutes on this machine's 2 workers
@@ -26,9 +29,10 @@ from actors.actor import training_env_config
 from actors.adder import SMDPAdder
 from actors.evaluate.progress import Progress
 from actors.policies.oracle import OraclePolicy
+from actors.policies.route import RoutePolicy
 from actors.rollout import make_env
 from common.config import ActorConfig, ConfigError, method_env, parse_cli, to_dict
-from common.features import feature_names
+from common.features import ROUTE_SCHEMAS, feature_names
 from common.demo_file import write_demo_file
 from common.files import check_writable_file
 from common.pipeline import pipeline_record
@@ -36,17 +40,21 @@ from common.runinfo import git_revision, write_run_record
 from common.wire import item_shapes
 
 DEMONSTRABLE = ("haven", "haven-k1", "haven-paper", "lstm-mpc")
-"""The methods the learner trains that choose subgoals in HavenNav, where the oracle can act."""
+"""The methods the learner trains that choose subgoals in HavenNav, where a demonstrator can act."""
+DEMONSTRATORS = ("oracle", "route")
 
 
 @dataclasses.dataclass
 class DemosConfig:
-    """`python -m actors.demos`: the oracle's decisions on training maps, for `python -m learner --demos.path`."""
+    """`python -m actors.demos`: a demonstrator's decisions on training maps, for `python -m learner --demos.path`."""
 
     out: str = "runs/demos/oracle.npz"
     """The demonstration file to write (refused if it exists); run-demos.json goes beside it."""
+    demonstrator: str = "oracle"
+    """'oracle' (the fair oracle: uses the simulator) or 'route' (the rule over the actor's feature schema,
+    which must be one route reads: lookahead, detour or imagined)."""
     episodes: int = 400
-    """Oracle episodes to record (about 21 decisions each in the default world)."""
+    """Episodes to record (about 21 decisions each in the default world)."""
     seed: int = 0
     """Seeds the maps and episodes drawn (from actor.train_map_seeds, as a training actor draws them)."""
     workers: int = 2
@@ -54,7 +62,7 @@ class DemosConfig:
     lookahead: int = 0
     """Oracle: low-level steps each candidate is tried for; 0 = the decision period H."""
     w_time: float = 0.1
-    """Oracle: weight of the time-to-goal estimate (s) against exposed seconds."""
+    """Weight of the time-to-goal estimate (s) against exposed seconds, in the oracle's or route's cost."""
     continuation: int = 0
     """Oracle: low-level steps each clone then tracks the goal after the lookahead (the rollout oracle,
     docs/evaluation.md); 0 = none."""
@@ -73,15 +81,18 @@ def episode_seeds(cfg: DemosConfig) -> list[tuple[int, int]]:
 
 
 def record_episode(cfg: DemosConfig, map_seed: int, episode_seed: int) -> tuple[dict[str, np.ndarray], dict[str, float]]:
-    """One oracle episode: its transitions (stacked, replay layout) and its metrics."""
+    """One demonstrator episode: its transitions (stacked, replay layout) and its metrics."""
     env = make_env(cfg.actor.policy, training_env_config(cfg.actor))
-    oracle = OraclePolicy(lookahead=cfg.lookahead, w_time=cfg.w_time, seed=cfg.seed, continuation=cfg.continuation)
     obs, info = env.reset(options={"map_seed": map_seed, "episode_seed": episode_seed})
-    oracle.attach(env)
+    if cfg.demonstrator == "oracle":
+        expert = OraclePolicy(lookahead=cfg.lookahead, w_time=cfg.w_time, seed=cfg.seed, continuation=cfg.continuation)
+        expert.attach(env)
+    else:
+        expert = RoutePolicy(w_time=cfg.w_time, features=env.config.candidates.features)
     adder = SMDPAdder(batch_size=1)
     done = False
     while not done:
-        action = oracle.select(obs, info)
+        action = expert.select(obs, info)
         next_obs, ret, terminated, truncated, info = env.step(action)
         adder.add(obs, action, ret, info["discount"], next_obs, terminated, truncated)
         obs, done = next_obs, terminated or truncated
@@ -98,8 +109,16 @@ def _record(task: tuple[DemosConfig, int, int, int]) -> tuple[int, dict[str, np.
 def check(cfg: DemosConfig) -> None:
     """Refuse what cannot make a demonstration file, before any episode runs."""
     if cfg.actor.policy not in DEMONSTRABLE:
-        raise ConfigError(f"--actor.policy {cfg.actor.policy}: the oracle demonstrates the subgoal methods the "
+        raise ConfigError(f"--actor.policy {cfg.actor.policy}: demonstrations are for the subgoal methods the "
                           f"learner trains ({', '.join(DEMONSTRABLE)})")  # fmt: skip
+    if cfg.demonstrator not in DEMONSTRATORS:
+        raise ConfigError(f"--demonstrator {cfg.demonstrator!r}: choose one of {', '.join(DEMONSTRATORS)}")
+    if cfg.demonstrator == "route":
+        schema = method_env(cfg.actor.policy, cfg.actor.env).candidates.features
+        if schema not in ROUTE_SCHEMAS:
+            raise ConfigError(f"--demonstrator route reads a schema of {ROUTE_SCHEMAS}; the actor's is {schema!r}")
+        if cfg.lookahead or cfg.continuation:
+            raise ConfigError("--lookahead and --continuation set the oracle's rollouts; route has none")
     if cfg.episodes < 1 or cfg.workers < 1 or cfg.lookahead < 0 or cfg.w_time < 0 or cfg.continuation < 0:
         raise ConfigError(
             "need --episodes >= 1, --workers >= 1, --lookahead >= 0, --w-time >= 0 and --continuation >= 0"
@@ -140,8 +159,9 @@ def record(cfg: DemosConfig) -> dict[str, float | int]:
     summary = {
         "episodes": len(results),
         "transitions": int(len(arrays["action"])),
-        "oracle_success": float(np.mean([m["success"] for m in metrics])),
-        "oracle_exposure": float(np.mean([m["exposure"] for m in metrics])),
+        "demonstrator": cfg.demonstrator,
+        "demo_success": float(np.mean([m["success"] for m in metrics])),
+        "demo_exposure": float(np.mean([m["exposure"] for m in metrics])),
         "minutes": (time.perf_counter() - started) / 60,
     }
     meta = {"pipeline": pipeline_record(env), "config": to_dict(cfg), "git_revision": git_revision(), **summary}
@@ -160,8 +180,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted: nothing written; rerun the command", file=sys.stderr)
         return 130
-    print(f"{cfg.out}: {summary['transitions']} transitions from {summary['episodes']} oracle episodes "
-          f"(oracle success {summary['oracle_success']:.3f}, exposure {summary['oracle_exposure']:.2f} s) "
+    print(f"{cfg.out}: {summary['transitions']} transitions from {summary['episodes']} {cfg.demonstrator} episodes "
+          f"({cfg.demonstrator} success {summary['demo_success']:.3f}, exposure {summary['demo_exposure']:.2f} s) "
           f"in {summary['minutes']:.1f} min on {cfg.workers} workers")  # fmt: skip
     return 0
 

@@ -1,12 +1,13 @@
-"""How often a network picks the oracle's candidate, on the decisions of a demonstration file.
+"""How often a network picks the demonstrator's candidate (the oracle's or route's), on the decisions of a
+demonstration file.
 
     python bench/imitation.py --demos runs/demos-1500/oracle.npz runs/untrained/checkpoint.pt \
         runs/haven/checkpoint.pt runs/haven-dqfd/checkpoint.pt
 
 For each checkpoint (a DTQN of the file's pipeline) it prints the share of decisions where its greedy choice
-is the goal, where it is the oracle's choice, and where it is the oracle's choice among the decisions in which
-the oracle did not choose the goal: the detours a selector must learn. The goal is the valid candidate
-nearest to the goal (d_cand_goal = 0; the file's schema must have that feature, as the default's has). The states are the oracle's own, so this measures imitation, not
+is the goal, where it is the demonstrator's choice, and where it is that choice among the decisions in which
+the demonstrator did not choose the goal: the detours a selector must learn. The goal is the valid candidate
+nearest to the goal (d_cand_goal = 0; the file's schema must have that feature, as the default's has). The states are the demonstrator's own, so this measures imitation, not
 exposure; docs/method.md reads the figures.
 """
 
@@ -33,7 +34,7 @@ def main() -> None:
     to_goal = items["obs"][:, :, -1, names.index("d_cand_goal")]
     goal = np.where(mask, to_goal, np.inf).argmin(1)
     detour = action != goal
-    print(f"{len(action)} decisions; the oracle chooses the goal in {1 - detour.mean():.3f} of them; "
+    print(f"{len(action)} decisions of {meta.get('demonstrator', 'oracle')}; it chooses the goal in {1 - detour.mean():.3f} of them; "
           f"a uniform choice agrees with it in {(1 / mask.sum(1)).mean():.3f}")  # fmt: skip
     obs, pad = torch.as_tensor(items["obs"]), torch.as_tensor(items["pad_mask"]).bool()
     for path in args.checkpoints:
@@ -45,7 +46,7 @@ def main() -> None:
             q = torch.cat([model(obs[i : i + 2048], pad[i : i + 2048]) for i in range(0, len(action), 2048)])
         greedy = q.masked_fill(~torch.as_tensor(mask), -torch.inf).argmax(1).numpy()
         print(f"{path}: goal {(greedy == goal).mean():.3f} | agrees {(greedy == action).mean():.3f} | "
-              f"agrees on the oracle's detours {(greedy[detour] == action[detour]).mean():.3f}")  # fmt: skip
+              f"agrees on its detours {(greedy[detour] == action[detour]).mean():.3f}")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -335,8 +335,9 @@ class DQNConfig:
 
 @dataclasses.dataclass
 class DemoConfig:
-    """Demonstrations seeding training, as in DQfD (Hester et al., 2018): a fixed set of the oracle's
-    decisions (`python -m actors.demos`) mixed into every batch, with a large-margin loss on them."""
+    """Demonstrations seeding training, as in DQfD (Hester et al., 2018): a fixed set of a demonstrator's
+    decisions (`python -m actors.demos`: the oracle's or route's) mixed into every batch, with a large-margin
+    loss on them."""
 
     path: str = ""
     """Demonstration file written by `python -m actors.demos`; empty = none (the default run)."""
@@ -349,6 +350,13 @@ class DemoConfig:
     pretrain_updates: int = 0
     """Updates on demonstrations alone before any actor data is used (DQfD's pre-training). The actors start
     after them, and they count against --max-minutes."""
+    route_episodes: int = 0
+    """Episodes of route's decisions (the rule over the actor's feature schema) the learner records before
+    it trains, into RUN_DIR/demos/route.npz (`python -m actors.demos --demonstrator route` as a child
+    process; a resumed run reuses the file); the recording counts against --max-minutes. 0 = none; not
+    with --demos.path."""
+    workers: int = 2
+    """Worker processes recording those episodes."""
 
 
 @dataclasses.dataclass
@@ -825,7 +833,10 @@ _FIELD_RULES: dict[type, dict[str, Any]] = {
         "beta_updates": _at_least(0), "priority_eps": _positive, "min_size": _at_least(1),
         "samples_per_insert": _positive, "spi_tolerance": _at_least(0),
     },
-    DemoConfig: {"ratio": _below_one, "margin": _at_least(0), "weight": _at_least(0), "pretrain_updates": _at_least(0)},
+    DemoConfig: {
+        "ratio": _below_one, "margin": _at_least(0), "weight": _at_least(0), "pretrain_updates": _at_least(0),
+        "route_episodes": _at_least(0), "workers": _at_least(1),
+    },
     ActorConfig: {
         "policy": lambda v: _one_of(*_methods())(v),
         "episodes": _at_least(1), "map_seed_start": _at_least(0), "episode_seed": _at_least(0), "num": _at_least(1),
@@ -883,8 +894,11 @@ def _learner_run(cfg: LearnerConfig) -> str | None:
             return f"--actor.{name} is not for the learner's actors: they train with its weights (--evaluator adds the evaluator)"
     if cfg.serial and cfg.spawn_actors:
         return "--serial runs its one actor in this process: do not combine it with --spawn-actors"
-    if cfg.demos.pretrain_updates and not cfg.demos.path:
-        return "--demos.pretrain-updates needs demonstrations: give --demos.path (python -m actors.demos writes them)"
+    if cfg.demos.pretrain_updates and not (cfg.demos.path or cfg.demos.route_episodes):
+        return ("--demos.pretrain-updates needs demonstrations: give --demos.path (python -m actors.demos writes "
+                "them) or --demos.route-episodes")
+    if cfg.demos.path and cfg.demos.route_episodes:
+        return "--demos.path and --demos.route-episodes are two sources of demonstrations: give one"
     return None
 
 

@@ -26,6 +26,7 @@ from common.config import ConfigError, LearnerConfig, parse_cli, to_dict
 from common.files import check_writable_dir
 from common.runinfo import write_run_record
 from common.zenoh_session import ZenohSessionError, open_session, zenoh_config
+from learner.demos import record_route_demonstrations
 from learner.learner import Learner
 from learner.metrics import MetricsSink, plot_learning_curve
 
@@ -123,8 +124,9 @@ def prepare_run_dir(cfg: LearnerConfig) -> Path:
     return check_writable_dir(run_dir, "--run-dir")
 
 
-def run(cfg: LearnerConfig, stop: threading.Event) -> Learner:
-    """Train until stopped or a limit is reached; always checkpoints and finalizes the log at the end.
+def run(cfg: LearnerConfig, stop: threading.Event) -> Learner | None:
+    """Train until stopped or a limit is reached; always checkpoints and finalizes the log at the end. None if
+    stopped before training started (while recording demonstrations).
 
     The session is opened and a resumed checkpoint read before anything is written, so a run that cannot
     start leaves the run dir (record, log, metrics) as it was; whatever fails later, the session is closed.
@@ -147,9 +149,16 @@ def run(cfg: LearnerConfig, stop: threading.Event) -> Learner:
 
             session = open_session(cfg.zenoh, "learner")
             link = ZenohLearnerLink(session, Keys(cfg.zenoh.namespace))
+        recording = 0.0
+        if cfg.demos.route_episodes:
+            recording = record_route_demonstrations(cfg, run_dir, stop)
+            if recording is None:
+                log.info("stopped while recording route's demonstrations: nothing recorded, training not started")
+                return None
         learner = Learner(cfg, link, run_dir)
         if cfg.resume:
             learner.restore()
+        learner.elapsed_before += recording  # the recording counts against --max-minutes
         # Only now is the run sure to start: its record, log and metrics are written from here on. The record
         # holds the learner's config, whose model has the schema and width of the env it trains in.
         write_run_record(run_dir, to_dict(learner.cfg), "learner")

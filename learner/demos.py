@@ -1,6 +1,8 @@
 """Demonstrations for the learner (DQfD): a fixed set of expert transitions, sampled uniformly beside the replay.
 
-The file (common/demo_file.py) is checked whole before training starts: the fields, shapes and dtypes the
+They come from a file (`--demos.path`), or the learner records route's decisions itself before it trains
+(`--demos.route-episodes`: `python -m actors.demos --demonstrator route` as a child process, as the actors
+are). The file (common/demo_file.py) is checked whole before training starts: the fields, shapes and dtypes the
 learner stores, the pipeline the learner trains in, finite features and rewards, and an expert action that
 is a valid candidate. A file that fails any check is refused with what is wrong; it is never partly used.
 """
@@ -8,13 +10,25 @@ is a valid candidate. A file that fails any check is refused with what is wrong;
 from __future__ import annotations
 
 import json
+import logging
+import subprocess
+import sys
+import threading
+import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomli_w
 
+from common.config import LSTM_METHODS, ConfigError, LearnerConfig, method_env, to_dict
 from common.demo_file import DemoFileError, read_demo_file
+from common.features import ROUTE_SCHEMAS
+
+log = logging.getLogger("learner")
+ROUTE_DEMOS = Path("demos") / "route.npz"
+"""Where in the run dir the learner keeps the route demonstrations it records."""
 
 FieldSpec = Mapping[str, tuple[tuple[int, ...], np.dtype]]
 
@@ -68,3 +82,41 @@ class Demonstrations:
         """``n`` transitions drawn uniformly with replacement."""
         rows = self.rng.integers(len(self), size=n)
         return {name: a[rows] for name, a in self.items.items()}
+
+
+def demonstrations_path(cfg: LearnerConfig, run_dir: Path) -> Path | None:
+    """The file the run's demonstrations are read from: --demos.path, the route demonstrations the learner
+    records in the run dir, or none."""
+    if cfg.demos.path:
+        return Path(cfg.demos.path)
+    return run_dir / ROUTE_DEMOS if cfg.demos.route_episodes else None
+
+
+def record_route_demonstrations(cfg: LearnerConfig, run_dir: Path, stop: threading.Event) -> float | None:
+    """Record ``cfg.demos.route_episodes`` of route's decisions in the run's pipeline unless the run dir holds
+    them already (a resumed run). Returns the seconds spent recording, or None if ``stop`` was set first
+    (nothing is written then)."""
+    schema = method_env(cfg.actor.policy, cfg.actor.env).candidates.features
+    if cfg.actor.policy in LSTM_METHODS or schema not in ROUTE_SCHEMAS:
+        raise ConfigError(f"--demos.route-episodes: route demonstrates subgoal choices over a schema of "
+                          f"{ROUTE_SCHEMAS}; {cfg.actor.policy} learns over {schema!r}: give --demos.route-episodes 0")  # fmt: skip
+    path = run_dir / ROUTE_DEMOS
+    seconds = 0.0
+    if not path.exists():
+        settings = run_dir / "demos.toml"
+        settings.write_text(tomli_w.dumps({
+            "out": str(path), "demonstrator": "route", "episodes": cfg.demos.route_episodes, "seed": cfg.seed,
+            "workers": cfg.demos.workers, "actor": to_dict(cfg.actor),
+        }))  # fmt: skip
+        log.info("recording %d episodes of route's decisions into %s", cfg.demos.route_episodes, path)
+        started = time.monotonic()
+        proc = subprocess.Popen([sys.executable, "-m", "actors.demos", "--config", str(settings)])
+        while proc.poll() is None:
+            if stop.wait(0.5):
+                proc.terminate()
+                proc.wait()
+                return None
+        if proc.returncode or not path.exists():
+            raise ConfigError(f"--demos.route-episodes: recording route's demonstrations failed (exit {proc.returncode}); its error is above")
+        seconds = time.monotonic() - started
+    return seconds

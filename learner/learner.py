@@ -31,7 +31,7 @@ from common.wire import (
     REASONS, WireError, check_id, decode_episode, decode_transitions, encode_stats, encode_weights, item_shapes,
 )
 from common.demo_file import DemoFileError
-from learner.demos import Demonstrations
+from learner.demos import Demonstrations, demonstrations_path
 from learner.dqn import DoubleDQN
 from learner.replay import PrioritizedReplay, ReplayFileError, SamplesPerInsertLimiter
 
@@ -69,13 +69,14 @@ class Learner:
         self.demos = None
         self.demo_batch = 0
         """Rows of each batch drawn from the demonstrations (the rest, and only they, count as replay samples)."""
-        if cfg.demos.path:
+        demo_path = demonstrations_path(cfg, self.run_dir)
+        if demo_path is not None:
             try:
-                self.demos = Demonstrations(cfg.demos.path, self.fields, pipeline_record(self.env), cfg.seed)
+                self.demos = Demonstrations(demo_path, self.fields, pipeline_record(self.env), cfg.seed)
             except DemoFileError as exc:
-                raise ConfigError(f"--demos.path: {exc}") from None
+                raise ConfigError(f"--demos.{'path' if cfg.demos.path else 'route-episodes'}: {exc}") from None
             self.demo_batch = min(round(cfg.demos.ratio * cfg.dqn.batch_size), cfg.dqn.batch_size - 1)
-            log.info("%d demonstrations from %s, %d of every %d batch rows", len(self.demos), cfg.demos.path,
+            log.info("%d demonstrations from %s, %d of every %d batch rows", len(self.demos), demo_path,
                      self.demo_batch, cfg.dqn.batch_size)  # fmt: skip
         self.weights_version = 0
         self.received = 0

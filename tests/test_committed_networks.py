@@ -30,6 +30,7 @@ def lookahead(env: EnvConfig) -> EnvConfig:
 # name: (method, the pipeline it was trained in)
 CLAIMS = {
     "haven-im-seed0.pt": ("haven", EnvConfig()),
+    "haven-im-rdemo10-seed0.pt": ("haven", EnvConfig()),
     "haven-la-seed0.pt": ("haven", lookahead(EnvConfig())),
     "haven-k1-la-seed0.pt": ("haven-k1", k1(lookahead(EnvConfig()))),
 }

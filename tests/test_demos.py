@@ -1,4 +1,4 @@
-"""Oracle demonstrations (DQfD): recorded by `python -m actors.demos` in real worlds, checked and sampled by
+"""Demonstrations (DQfD) by the oracle and by route: recorded by `python -m actors.demos` in real worlds, checked and sampled by
 the learner, and the large-margin loss of the Double-DQN update on real torch models."""
 
 from __future__ import annotations
@@ -15,6 +15,8 @@ from actors.actor import training_env_config
 from actors.demos import DemosConfig, episode_seeds, main as demos_main, record, record_episode
 from actors.policies.oracle import OraclePolicy
 from actors.rollout import make_env
+from common.demo_file import read_demo_file
+from common.features import feature_names
 from common.config import ActorConfig, ConfigError, DemoConfig, EnvConfig, LearnerConfig, WorldConfig, parse_cli
 from common.link import LocalLink
 from common.networks import build_model
@@ -180,7 +182,7 @@ def test_config_and_command_line_errors(demo_file, tmp_path, capsys):
     assert demos_main(["--out", str(path)]) == 2
     assert "exists" in capsys.readouterr().err
     assert demos_main(["--out", str(tmp_path / "x.npz"), "--actor.policy", "lstm"]) == 2
-    assert "the oracle demonstrates" in capsys.readouterr().err
+    assert "demonstrations are for the subgoal methods" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         demos_main(["--help"])
     out = capsys.readouterr().out
@@ -205,3 +207,45 @@ def test_demonstrations_by_the_rollout_oracle_choose_as_that_oracle_does(tmp_pat
     assert plain["action"].tolist() != chosen, "the continuation changes what the oracle demonstrates here"
     with pytest.raises(ConfigError, match="--continuation"):
         record(dataclasses.replace(cfg, continuation=-1))
+
+
+def test_route_demonstrations_are_the_rule_over_the_recorded_features(tmp_path):
+    cfg = demos_config(tmp_path / "route.npz", demonstrator="route")
+    summary = record(cfg)
+    assert summary["demonstrator"] == "route" and summary["transitions"] > 2
+    _, items = read_demo_file(cfg.out)
+    names = feature_names(EnvConfig().candidates.features)
+    now = items["obs"][:, :, -1]
+    cost = now[:, :, names.index("via_seen")] + cfg.w_time * now[:, :, names.index("via_time")]
+    cost = np.where(items["obs_mask"].astype(bool), cost, np.inf)
+    # Every label is a function of what the network is given: the cheapest valid candidate of its own features.
+    assert (items["action"] == cost.argmin(1)).all()
+    with pytest.raises(ConfigError, match="route reads a schema"):
+        record(dataclasses.replace(cfg, out=str(tmp_path / "paper.npz"), actor=ActorConfig(policy="haven-paper")))
+    with pytest.raises(ConfigError, match="route has none"):
+        record(dataclasses.replace(cfg, out=str(tmp_path / "x.npz"), continuation=8))
+    with pytest.raises(ConfigError, match="--demonstrator"):
+        record(dataclasses.replace(cfg, out=str(tmp_path / "y.npz"), demonstrator="expert"))
+
+
+def test_the_learner_records_route_demonstrations_once_and_counts_their_time(tmp_path):
+    cfg = small_config(tmp_path / "run", serial=True, max_updates=6,
+                       demos=DemoConfig(route_episodes=2, workers=1, pretrain_updates=4))  # fmt: skip
+    cfg = dataclasses.replace(cfg, actor=dataclasses.replace(cfg.actor, env=EnvConfig(world=SHORT_WORLD)))
+    stopped = threading.Event()
+    stopped.set()
+    assert run(cfg, stopped) is None  # stopped while recording: no file, no training
+    path = tmp_path / "run" / "demos" / "route.npz"
+    assert not path.exists() and not (tmp_path / "run" / "checkpoint.pt").exists()
+
+    first = run(cfg, threading.Event())
+    assert first.dqn.updates == 6 and first.demos.meta["demonstrator"] == "route" and len(first.demos) > 2
+    assert first.elapsed_before > 0  # the recording counts against --max-minutes
+    recorded = path.stat().st_mtime_ns
+    resumed = run(dataclasses.replace(cfg, resume=True, max_updates=8), threading.Event())
+    assert resumed.dqn.updates == 8 and path.stat().st_mtime_ns == recorded  # reused, not recorded again
+    with pytest.raises(ConfigError, match="two sources"):
+        parse_cli(LearnerConfig, ["--demos.path", str(path), "--demos.route-episodes", "2"], "")
+    paper = dataclasses.replace(cfg, run_dir=str(tmp_path / "paper"), actor=dataclasses.replace(cfg.actor, policy="haven-paper"))
+    with pytest.raises(ConfigError, match="route-episodes 0"):
+        run(paper, threading.Event())
