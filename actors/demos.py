@@ -31,7 +31,7 @@ from actors.evaluate.progress import Progress
 from actors.policies.oracle import OraclePolicy
 from actors.policies.route import RoutePolicy
 from actors.rollout import make_env
-from common.config import ActorConfig, ConfigError, method_env, parse_cli, to_dict
+from common.config import SUBGOAL_LEARNERS, ActorConfig, ConfigError, method_env, parse_cli, to_dict
 from common.features import ROUTE_SCHEMAS, feature_names
 from common.demo_file import write_demo_file
 from common.files import check_writable_file
@@ -39,8 +39,6 @@ from common.pipeline import pipeline_record
 from common.runinfo import git_revision, write_run_record
 from common.wire import item_shapes
 
-DEMONSTRABLE = ("haven", "haven-k1", "haven-paper", "lstm-mpc")
-"""The methods the learner trains that choose subgoals in HavenNav, where a demonstrator can act."""
 DEMONSTRATORS = ("oracle", "route")
 
 
@@ -108,9 +106,9 @@ def _record(task: tuple[DemosConfig, int, int, int]) -> tuple[int, dict[str, np.
 
 def check(cfg: DemosConfig) -> None:
     """Refuse what cannot make a demonstration file, before any episode runs."""
-    if cfg.actor.policy not in DEMONSTRABLE:
+    if cfg.actor.policy not in SUBGOAL_LEARNERS:
         raise ConfigError(f"--actor.policy {cfg.actor.policy}: demonstrations are for the subgoal methods the "
-                          f"learner trains ({', '.join(DEMONSTRABLE)})")  # fmt: skip
+                          f"learner trains ({', '.join(SUBGOAL_LEARNERS)})")  # fmt: skip
     if cfg.demonstrator not in DEMONSTRATORS:
         raise ConfigError(f"--demonstrator {cfg.demonstrator!r}: choose one of {', '.join(DEMONSTRATORS)}")
     if cfg.demonstrator == "route":

@@ -39,10 +39,10 @@ import numpy as np
 
 from actors.env import HavenNavEnv
 from actors.evaluate import paired_difference
-from actors.policies.route import VIA_SEEN, VIA_TIME, RoutePolicy
+from actors.policies.route import RoutePolicy
 from actors.tracker import HidingTracker
 from common.config import EnvConfig
-from common.features import VIA_TIMES, via_hypotheses, via_routes
+from common.features import VIA_SEEN, VIA_TIME, VIA_TIMES, via_hypotheses, via_routes
 from common.geometry import EnemyState, seen_by
 
 TIMES = np.asarray(VIA_TIMES)

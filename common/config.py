@@ -309,6 +309,13 @@ class ModelConfig:
     """Width of each layer's feed-forward block."""
     dropout: float = 0.0
     """Dropout inside the transformer (0 keeps online and target passes deterministic)."""
+    route_advice: float = 0.0
+    """Look-ahead advice (Wiewiora et al., ICML 2003): Q = the DTQN's output - route_advice * each candidate's
+    route cost (via_seen + 0.1 via_time, common.features.route_cost), so the DTQN learns the correction to
+    the route rule's price, which state-action potential-based shaping leaves the optimal policy unchanged
+    by, and the untrained network (its head starts at zero) chooses as the rule does. 8 = w_exposed / dt,
+    the reward's price of a second seen; 0 (the default) is off. Needs a route schema (lookahead, detour,
+    imagined) and the DTQN."""
 
 
 @dataclasses.dataclass
@@ -750,6 +757,8 @@ def to_dict(cfg: Any) -> dict[str, Any]:
 
 ONLINE_METHODS = ("haven", "haven-paper", "haven-k1", "lstm", "lstm-mpc")
 """Methods the learner trains from actors' transitions (encomp trains offline with learner.cql)."""
+SUBGOAL_LEARNERS = tuple(m for m in ONLINE_METHODS if m != "lstm")
+"""The trained methods that choose among HAVEN's candidates (lstm commands headings): demonstrations teach these."""
 LEARNED_METHODS = (*ONLINE_METHODS, "encomp")
 """Methods that need --checkpoint for a local run."""
 LSTM_METHODS = ("lstm", "lstm-mpc")
@@ -821,7 +830,7 @@ _FIELD_RULES: dict[type, dict[str, Any]] = {
     ModelConfig: {
         "arch": _one_of("dtqn", "lstm"), "features": _one_of("detour", "exposure", "imagined", "lookahead", "paper"), "n_features": _at_least(1), "history": _at_least(1), "d_model": _at_least(1),
         "n_layers": _at_least(1), "n_heads": _at_least(1), "dim_feedforward": _at_least(1),
-        "dropout": _below_one,
+        "dropout": _below_one, "route_advice": _rule(lambda v: 0 <= v < float("inf"), "must be finite and >= 0"),
     },
     DQNConfig: {
         "lr": _positive, "batch_size": _at_least(1), "loss": _one_of("mse", "huber"), "huber_delta": _positive,

@@ -63,6 +63,15 @@ DETOUR_CLEARANCE = 0.5
 """How far (m) the detour schema's routes keep off the obstacles' corners: the agent's radius and 0.2 m."""
 ROUTE_SCHEMAS = ("lookahead", "detour", "imagined")
 """The schemas whose via_seen and via_time price a route through the candidate."""
+ROUTE_W_TIME = 0.1
+"""Route's weight of a route's time to the goal (s) against its predicted seconds seen."""
+VIA_SEEN, VIA_TIME = LOOKAHEAD_FEATURE_NAMES.index("via_seen"), LOOKAHEAD_FEATURE_NAMES.index("via_time")
+
+
+def route_cost(now, w_time: float = ROUTE_W_TIME):
+    """via_seen + w_time * via_time of raw route-schema features (..., F), numpy or torch: the rollout
+    oracle's cost (SPEC section 8) predicted from what the robot knows."""
+    return now[..., VIA_SEEN] + w_time * now[..., VIA_TIME]
 
 
 @dataclass(frozen=True)

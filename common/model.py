@@ -37,7 +37,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from common.config import ModelConfig
-from common.features import FEATURE_NAMES, feature_names
+from common.features import FEATURE_NAMES, ROUTE_SCHEMAS, feature_names, route_cost
 
 
 # Workspace [-5, 15]^2 (centre 5, half-width 10), speeds <= 1 m/s, displacements within +-20 m, distances
@@ -154,6 +154,10 @@ class DTQN(nn.Module):
         )
         self.norm = nn.LayerNorm(cfg.d_model)
         self.head = nn.Linear(cfg.d_model, 1)
+        if cfg.route_advice:
+            # The untrained network then chooses exactly as the advice (the route rule) does.
+            nn.init.zeros_(self.head.weight)
+            nn.init.zeros_(self.head.bias)
 
     def forward(self, obs: torch.Tensor, pad_mask: torch.Tensor) -> torch.Tensor:
         """Q values (B, C) of every candidate; obs (B, C, k, F) raw features, pad_mask (B, k)."""
@@ -193,11 +197,14 @@ class DTQN(nn.Module):
             last = i == len(self.blocks) - 1
             x = block(x, bias, n_queries=n_out if last and not all_positions else length)
         y = self.head(self.norm(x))[..., 0]
+        advice = self.cfg.route_advice * route_cost(obs[:, :, -1]) if self.cfg.route_advice else 0.0
         if not all_positions:
-            return y.view(b, c)
+            return y.view(b, c) - advice
         if shared:
-            return torch.cat([y[:, None, : k - 1].expand(b, c, k - 1), y[:, k - 1 :, None]], dim=2)
-        return y.view(b, c, k)
+            y = torch.cat([y[:, None, : k - 1].expand(b, c, k - 1), y[:, k - 1 :, None]], dim=2)
+        else:
+            y = y.view(b, c, k)
+        return torch.cat([y[..., :-1], (y[..., -1] - advice)[..., None]], dim=2)
 
 
 
@@ -349,6 +356,10 @@ def model_to_dict(cfg: ModelConfig) -> dict[str, Any]:
     return {**dataclasses.asdict(cfg), "arch": ARCH_TAGS[cfg.arch]}
 
 
+_ADDED_FIELDS = {"route_advice": 0.0}
+"""Fields added after networks were published -> what a description without one meant (whatever the default)."""
+
+
 def model_from_dict(d: Mapping[str, Any], expect: ModelConfig | None = None) -> ModelConfig:
     """Inverse of ``model_to_dict``.
 
@@ -362,6 +373,7 @@ def model_from_dict(d: Mapping[str, Any], expect: ModelConfig | None = None) -> 
         raise ValueError(f"model architecture {d.get('arch')!r} is none of this code's {sorted(arch_of_tag)}")
     given = {**d, "arch": arch_of_tag[d["arch"]]}
     defaults = dataclasses.asdict(ModelConfig())
+    given = {**_ADDED_FIELDS, **given}
     missing, unknown = sorted(set(defaults) - set(given)), sorted(set(given) - set(defaults))
     if missing or unknown:
         raise ValueError(f"model description: missing fields {missing}, unknown fields {unknown}")
@@ -405,3 +417,9 @@ def _validate_config(cfg: ModelConfig) -> None:
         raise ValueError(f"d_model ({cfg.d_model}) must be divisible by n_heads ({cfg.n_heads})")
     if not 0.0 <= cfg.dropout < 1.0:
         raise ValueError(f"dropout must be in [0, 1), got {cfg.dropout}")
+    if not 0.0 <= cfg.route_advice < math.inf:
+        raise ValueError(f"route_advice must be finite and >= 0, got {cfg.route_advice}")
+    if cfg.route_advice and (cfg.arch != "dtqn" or cfg.features not in ROUTE_SCHEMAS):
+        raise ValueError(
+            f"route_advice needs the DTQN over a route schema {ROUTE_SCHEMAS}, got arch {cfg.arch!r} over {cfg.features!r}"
+        )

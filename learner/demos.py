@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from common.config import LSTM_METHODS, ConfigError, LearnerConfig, method_env, to_dict
+from common.config import SUBGOAL_LEARNERS, ConfigError, LearnerConfig, method_env, to_dict
 from common.demo_file import DemoFileError, read_demo_file
 from common.features import ROUTE_SCHEMAS
 
@@ -97,7 +97,7 @@ def record_route_demonstrations(cfg: LearnerConfig, run_dir: Path, stop: threadi
     them already (a resumed run). Returns the seconds spent recording, or None if ``stop`` was set first
     (nothing is written then)."""
     schema = method_env(cfg.actor.policy, cfg.actor.env).candidates.features
-    if cfg.actor.policy in LSTM_METHODS or schema not in ROUTE_SCHEMAS:
+    if cfg.actor.policy not in SUBGOAL_LEARNERS or schema not in ROUTE_SCHEMAS:
         raise ConfigError(f"--demos.route-episodes: route demonstrates subgoal choices over a schema of "
                           f"{ROUTE_SCHEMAS}; {cfg.actor.policy} learns over {schema!r}: give --demos.route-episodes 0")  # fmt: skip
     path = run_dir / ROUTE_DEMOS

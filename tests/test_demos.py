@@ -249,3 +249,15 @@ def test_the_learner_records_route_demonstrations_once_and_counts_their_time(tmp
     paper = dataclasses.replace(cfg, run_dir=str(tmp_path / "paper"), actor=dataclasses.replace(cfg.actor, policy="haven-paper"))
     with pytest.raises(ConfigError, match="route-episodes 0"):
         run(paper, threading.Event())
+
+
+def test_the_learner_records_route_demonstrations_for_the_lstm_subgoal_baseline(tmp_path):
+    """lstm-mpc chooses among HAVEN's candidates over a route schema: route can teach it as it teaches HAVEN."""
+    cfg = small_config(tmp_path, serial=True, max_updates=4,
+                       demos=DemoConfig(route_episodes=1, workers=1, pretrain_updates=2))  # fmt: skip
+    actor = dataclasses.replace(cfg.actor, policy="lstm-mpc", env=EnvConfig(world=SHORT_WORLD))
+    cfg = dataclasses.replace(cfg, actor=actor, model=dataclasses.replace(cfg.model, arch="lstm"))
+    learner = run(cfg, threading.Event())
+    assert learner.dqn.updates == 4 and learner.demos.meta["demonstrator"] == "route"
+    with pytest.raises(ConfigError, match="route-episodes 0"):
+        run(dataclasses.replace(cfg, run_dir=str(tmp_path / "lstm"), actor=dataclasses.replace(actor, policy="lstm")), threading.Event())

@@ -12,12 +12,12 @@ import pytest
 
 from actors.env import HavenNavEnv
 from actors.imagination import Imagination
-from actors.policies.route import VIA_SEEN, VIA_TIME, RoutePolicy
+from actors.policies.route import RoutePolicy
 from actors.rollout import policy_env, run_episode
 from actors.tracker import HidingTracker
 from actors.world import World
 from common.config import EnvConfig, TrackerConfig, WorldConfig
-from common.features import VIA_TIMES, Imagined, candidate_features, imagined_features
+from common.features import VIA_SEEN, VIA_TIME, VIA_TIMES, Imagined, candidate_features, imagined_features
 from common.geometry import EnemyState, Obstacles
 
 IMAGINED = dataclasses.replace(EnvConfig(), candidates=dataclasses.replace(EnvConfig().candidates, features="imagined"))

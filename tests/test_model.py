@@ -12,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from common.config import ModelConfig
+from common.features import VIA_SEEN, VIA_TIME, route_cost
 from common.model import (
     DEFAULT_FEATURE_OFFSETS,
     DEFAULT_FEATURE_SCALES,
@@ -280,6 +281,64 @@ def test_model_description_mismatches_are_clear() -> None:
     with pytest.raises(ValueError, match="must be a map"):
         model_from_dict([1, 2])  # type: ignore[arg-type]
     assert model_from_dict({**good, "dropout": 0}).dropout == 0.0
+
+
+def _route_obs(rng: np.random.Generator, b: int) -> tuple[torch.Tensor, torch.Tensor]:
+    obs = rng.uniform(-2, 2, size=(b, C, 3, 23)).astype(np.float32)
+    obs[:, :, :-1] = obs[:, :1, :-1]
+    obs[..., VIA_SEEN] = rng.uniform(0, 15, size=(b, C, 3))
+    obs[..., VIA_TIME] = rng.uniform(0, 30, size=(b, C, 3))
+    return torch.from_numpy(obs), torch.ones(b, 3, dtype=torch.bool)
+
+
+def test_route_advice_starts_as_the_route_rule_and_learns_a_correction() -> None:
+    torch.manual_seed(0)
+    net = DTQN(ModelConfig(features="imagined", n_features=23, route_advice=8.0))
+    obs, pad = _route_obs(np.random.default_rng(0), 32)
+    mask = torch.from_numpy(np.random.default_rng(1).random((32, C)) < 0.7)
+    mask[:, -1] = True
+    q = net(obs, pad)
+    assert torch.equal(q, -8.0 * route_cost(obs[:, :, -1]))
+    cost = torch.where(mask, route_cost(obs[:, :, -1]), torch.inf)
+    assert torch.equal(masked_argmax(q, mask), cost.argmin(dim=1))
+    assert torch.equal(net.q_per_position(obs, pad)[..., -1], q)
+    # The same inputs without the shared prefix take the unpacked path: the advice is the same.
+    unshared = obs.clone()
+    unshared[:, 1:, :-1] += 0.5
+    assert torch.allclose(net(unshared, pad), -8.0 * route_cost(unshared[:, :, -1]))
+
+    # The DTQN's part is trainable: a target 1 above the advice is learned, the advice itself is not a parameter.
+    opt = torch.optim.Adam(net.parameters(), lr=1e-2)
+    for _ in range(200):
+        opt.zero_grad()
+        loss = (net(obs, pad) - (q.detach() + 1.0)).pow(2).mean()
+        loss.backward()
+        opt.step()
+    assert loss.item() < 1e-2
+
+
+@pytest.mark.parametrize(
+    "fields, message",
+    [
+        ({**PAPER16, "route_advice": 8.0}, "route schema"),
+        ({"arch": "lstm", "route_advice": 8.0}, "route schema"),
+        ({"route_advice": float("nan")}, "finite"),
+        ({"route_advice": float("inf")}, "finite"),
+        ({"route_advice": -1.0}, "finite"),
+    ],
+)
+def test_route_advice_needs_a_route_schema_and_a_finite_weight(fields: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        model_to_dict(ModelConfig(**fields))
+
+
+def test_a_description_from_before_route_advice_reads_as_advice_off() -> None:
+    old = {k: v for k, v in model_to_dict(ModelConfig()).items() if k != "route_advice"}
+    assert model_from_dict(old) == ModelConfig()
+    advised = ModelConfig(route_advice=8.0)
+    assert model_from_dict(msgpack.unpackb(msgpack.packb(model_to_dict(advised))), expect=advised) == advised
+    with pytest.raises(ValueError, match="route_advice: received 0.0, expected 8.0"):
+        model_from_dict(old, expect=advised)
 
 
 @pytest.mark.parametrize("history_visible", [True, False])

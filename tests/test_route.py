@@ -7,9 +7,10 @@ import pytest
 from actors.env import HavenNavEnv
 from actors.policies import make_policy
 from actors.policies.goal import GoalPolicy
-from actors.policies.route import VIA_SEEN, VIA_TIME, RoutePolicy
+from actors.policies.route import RoutePolicy
 from actors.rollout import policy_env, run_episode
 from common.config import EnvConfig
+from common.features import VIA_SEEN, VIA_TIME
 
 
 def test_route_takes_the_cheapest_valid_route_each_decision():

@@ -16,6 +16,7 @@ from actors.actor import Actor, Evaluator, epsilon_at
 from common.checkpoint import CheckpointError, load_checkpoint
 from common.config import (
     ActorConfig,
+    ConfigError,
     DQNConfig,
     EnvConfig,
     LearnerConfig,
@@ -143,6 +144,19 @@ def test_run_record_names_the_model_the_run_trains(tmp_path):
     recorded = json.loads((tmp_path / "run-learner.json").read_text())["config"]["model"]
     trained = load_dtqn(tmp_path / "checkpoint.pt").cfg
     assert (recorded["features"], recorded["n_features"]) == (trained.features, trained.n_features) == ("exposure", 21)
+
+
+def test_route_advice_travels_with_the_weights_and_the_checkpoint(tmp_path):
+    """The actors and every later loader score with the advice the learner trained under."""
+    cfg = small_config(tmp_path, serial=True, max_updates=3)
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, route_advice=8.0))
+    learner = run(cfg, threading.Event())
+    assert learner.dqn.updates == 3
+    trained = load_dtqn(tmp_path / "checkpoint.pt")
+    assert trained.cfg.route_advice == 8.0 and trained.cfg.features == "imagined"
+    with pytest.raises(ConfigError, match="route-advice prices"):
+        run(dataclasses.replace(cfg, run_dir=str(tmp_path / "paper"), actor=dataclasses.replace(cfg.actor, policy="haven-paper")), threading.Event())
+    assert learner_main(["--model.route-advice", "8", "--actor.policy", "haven-paper", "--serial", "--run-dir", str(tmp_path / "cli")]) == 2
 
 
 def test_serial_run_stops_at_its_episode_budget(tmp_path):

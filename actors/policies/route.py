@@ -11,13 +11,11 @@ from typing import Any
 import numpy as np
 
 from common.config import EnvConfig
-from common.features import LOOKAHEAD_FEATURE_NAMES, ROUTE_SCHEMAS
-
-VIA_SEEN, VIA_TIME = LOOKAHEAD_FEATURE_NAMES.index("via_seen"), LOOKAHEAD_FEATURE_NAMES.index("via_time")
+from common.features import ROUTE_SCHEMAS, ROUTE_W_TIME, route_cost
 
 
 class RoutePolicy:
-    def __init__(self, w_time: float = 0.1, features: str = "lookahead"):
+    def __init__(self, w_time: float = ROUTE_W_TIME, features: str = "lookahead"):
         """
         Args:
             w_time: weight of the route's time to the goal (s) against its predicted seconds seen.
@@ -39,6 +37,5 @@ class RoutePolicy:
         pass
 
     def select(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> int:
-        now = obs["obs"][:, -1]
-        cost = np.where(obs["obs_mask"].astype(bool), now[:, VIA_SEEN] + self.w_time * now[:, VIA_TIME], np.inf)
+        cost = np.where(obs["obs_mask"].astype(bool), route_cost(obs["obs"][:, -1], self.w_time), np.inf)
         return int(np.argmin(cost))
