@@ -830,7 +830,7 @@ _FIELD_RULES: dict[type, dict[str, Any]] = {
     ModelConfig: {
         "arch": _one_of("dtqn", "lstm"), "features": _one_of("detour", "exposure", "imagined", "lookahead", "paper"), "n_features": _at_least(1), "history": _at_least(1), "d_model": _at_least(1),
         "n_layers": _at_least(1), "n_heads": _at_least(1), "dim_feedforward": _at_least(1),
-        "dropout": _below_one, "route_advice": _rule(lambda v: 0 <= v < float("inf"), "must be finite and >= 0"),
+        "dropout": _below_one, "route_advice": _rule(lambda v: 0 <= v < math.inf, "must be finite and >= 0"),
     },
     DQNConfig: {
         "lr": _positive, "batch_size": _at_least(1), "loss": _one_of("mse", "huber"), "huber_delta": _positive,

@@ -371,9 +371,8 @@ def model_from_dict(d: Mapping[str, Any], expect: ModelConfig | None = None) -> 
     arch_of_tag = {tag: arch for arch, tag in ARCH_TAGS.items()}
     if d.get("arch") not in arch_of_tag:
         raise ValueError(f"model architecture {d.get('arch')!r} is none of this code's {sorted(arch_of_tag)}")
-    given = {**d, "arch": arch_of_tag[d["arch"]]}
+    given = {**_ADDED_FIELDS, **d, "arch": arch_of_tag[d["arch"]]}
     defaults = dataclasses.asdict(ModelConfig())
-    given = {**_ADDED_FIELDS, **given}
     missing, unknown = sorted(set(defaults) - set(given)), sorted(set(given) - set(defaults))
     if missing or unknown:
         raise ValueError(f"model description: missing fields {missing}, unknown fields {unknown}")
@@ -421,5 +420,6 @@ def _validate_config(cfg: ModelConfig) -> None:
         raise ValueError(f"route_advice must be finite and >= 0, got {cfg.route_advice}")
     if cfg.route_advice and (cfg.arch != "dtqn" or cfg.features not in ROUTE_SCHEMAS):
         raise ValueError(
-            f"route_advice needs the DTQN over a route schema {ROUTE_SCHEMAS}, got arch {cfg.arch!r} over {cfg.features!r}"
+            f"route-advice prices the candidates' routes: it needs the DTQN over a route schema {ROUTE_SCHEMAS}, "
+            f"got arch {cfg.arch!r} over {cfg.features!r}"
         )

@@ -22,7 +22,7 @@ import torch
 
 from common.checkpoint import SNAPSHOT_DIR, CheckpointError, load_checkpoint, save_checkpoint
 from common.config import ConfigError, LearnerConfig, method_env, to_dict, validate
-from common.features import ROUTE_SCHEMAS, feature_names
+from common.features import feature_names
 from common.link import LearnerLink
 from common.model import model_to_dict
 from common.networks import build_model
@@ -44,10 +44,11 @@ BASELINE_POLICY = "pf-fov"
 def resolve_model(cfg: LearnerConfig) -> LearnerConfig:
     """The config with the model's feature schema (and width) set from the env its method trains in."""
     schema = method_env(cfg.actor.policy, cfg.actor.env).candidates.features
-    if cfg.model.route_advice and (cfg.model.arch != "dtqn" or schema not in ROUTE_SCHEMAS):
-        raise ConfigError(f"--model.route-advice prices the candidates' routes: it needs the dtqn over a schema of "
-                          f"{ROUTE_SCHEMAS}; {cfg.actor.policy} trains {cfg.model.arch!r} over {schema!r}")  # fmt: skip
     model = dataclasses.replace(cfg.model, features=schema, n_features=len(feature_names(schema)))
+    try:
+        model_to_dict(model)  # the model's own checks, on the schema the method gives it
+    except ValueError as exc:
+        raise ConfigError(f"--model with --actor.policy {cfg.actor.policy}: {exc}") from None
     return dataclasses.replace(cfg, model=model)
 
 
