@@ -1,13 +1,14 @@
 """Paired differences between methods of one evaluation directory, on the units both ran.
 
-    python bench/paired.py DIR BASE METHOD [METHOD ...] [--metric exposure]
+    python bench/paired.py DIR BASE METHOD [METHOD ...] [--metric exposure] [--maps START STOP]
 
 Reads DIR/episodes-<method>.csv (written by `python -m actors eval --out DIR ...`) and prints, for each
 METHOD, its mean `metric` minus BASE's on the same (map, episode) units, with a 95 % map-bootstrap
 interval (2,000 resamples, seed 0; the statistics of the evaluation's "Regret to the oracle"). Methods that
 share episodes differ far less than their own intervals suggest: this is what tells two close rows apart.
 BASE or METHOD may be OTHER_DIR:METHOD, the method's episodes in another evaluation directory (the same
-method in two rows of the ablation, say).
+method in two rows of the ablation, say). `--maps` keeps the units of map seeds [START, STOP) only (the
+protocol's first maps, when some methods ran further than others).
 """
 
 from __future__ import annotations
@@ -24,14 +25,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("base")
     parser.add_argument("methods", nargs="+")
     parser.add_argument("--metric", default="exposure")
+    parser.add_argument("--maps", type=int, nargs=2, metavar=("START", "STOP"), help="map seeds [START, STOP) only")
     args = parser.parse_args(argv)
+    start, stop = args.maps or (None, None)
     rows = {}
     for name in [args.base, *args.methods]:
         where, _, method = name.rpartition(":")
         path = (Path(where) if where else args.dir) / f"episodes-{method}.csv"
         if not path.exists():
             parser.error(f"{path} does not exist")
-        rows[name] = load_rows(path, method).rows
+        rows[name] = [r for r in load_rows(path, method).rows if args.maps is None or start <= r["map_seed"] < stop]
     print(f"{args.metric}: METHOD minus {args.base} on the units both ran, 95 % map-bootstrap interval")
     for method in args.methods:
         d = paired_difference(rows[method], rows[args.base], 2000, 0, metric=args.metric)

@@ -31,6 +31,7 @@ def lookahead(env: EnvConfig) -> EnvConfig:
 CLAIMS = {
     "haven-im-seed0.pt": ("haven", EnvConfig()),
     "haven-im-rdemo10-seed0.pt": ("haven", EnvConfig()),
+    "haven-k1-im-seed0.pt": ("haven-k1", k1(EnvConfig())),
     "haven-la-seed0.pt": ("haven", lookahead(EnvConfig())),
     "haven-k1-la-seed0.pt": ("haven-k1", k1(lookahead(EnvConfig()))),
 }
