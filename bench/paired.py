@@ -14,6 +14,7 @@ protocol's first maps, when some methods ran further than others).
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from actors.evaluate import load_rows, paired_difference
@@ -27,14 +28,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--metric", default="exposure")
     parser.add_argument("--maps", type=int, nargs=2, metavar=("START", "STOP"), help="map seeds [START, STOP) only")
     args = parser.parse_args(argv)
-    start, stop = args.maps or (None, None)
+    start, stop = args.maps or (0, math.inf)
     rows = {}
     for name in [args.base, *args.methods]:
         where, _, method = name.rpartition(":")
         path = (Path(where) if where else args.dir) / f"episodes-{method}.csv"
         if not path.exists():
             parser.error(f"{path} does not exist")
-        rows[name] = [r for r in load_rows(path, method).rows if args.maps is None or start <= r["map_seed"] < stop]
+        rows[name] = [r for r in load_rows(path, method).rows if start <= r["map_seed"] < stop]
     print(f"{args.metric}: METHOD minus {args.base} on the units both ran, 95 % map-bootstrap interval")
     for method in args.methods:
         d = paired_difference(rows[method], rows[args.base], 2000, 0, metric=args.metric)
