@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from actors.evaluate import EvalConfig, MethodSummary, evaluate, paired_difference, summary_command
+from actors.evaluate import EvalConfig, MethodSummary, evaluate, method_label, paired_difference, summary_command
 from actors.evaluate.plots import save_figure
 from common.checkpoint import SNAPSHOT_DIR, CheckpointError, load_checkpoint
 from common.config import ConfigError, EnvConfig
@@ -187,11 +187,10 @@ def summary(
         )
         csv.append(",".join(f"{v:.6g}" for v in (snap.updates, snap.minutes, snap.episodes, e.mean, e.lo, e.hi, ok, *r, d.mean, d.lo, d.hi)))
     lines += ["", "| reference | exposure (s) | success | ratio to the first snapshot |", "|---|---|---:|---|"]
-    for name, method in references(cfg):
+    for name, _ in references(cfg):
         s = summaries[name]
         e, r = s.metrics["exposure"], ratio_interval(rows[name], rows[first])
-        tag = " (uses the simulator, not deployable)" if method == "oracle" else ""
-        lines.append(f"| {name}{tag} | {e.mean:.2f} [{e.lo:.2f}, {e.hi:.2f}] | {s.metrics['success'].mean:.3f} | {r[0]:.2f}x |")
+        lines.append(f"| {method_label(s)} | {e.mean:.2f} [{e.lo:.2f}, {e.hi:.2f}] | {s.metrics['success'].mean:.3f} | {r[0]:.2f}x |")
     last = ratio_interval(rows[label(snapshots[-1])], rows[first])
     verdict = "met" if last[2] <= TARGET_RATIO else "not met"
     lines += ["", f"The last snapshot is seen {last[0]:.2f}x [{last[1]:.2f}, {last[2]:.2f}] as long as the first; "
@@ -213,9 +212,10 @@ def plot(cfg: CurveConfig, snapshots: list[Snapshot], summaries: dict[str, Metho
     ax.errorbar(x, [m.mean for m in e], yerr=[[m.mean - m.lo for m in e], [m.hi - m.mean for m in e]],
                 fmt="o-", capsize=3, label=f"{snapshots[0].policy} snapshots (95 % interval)")  # fmt: skip
     ax.axhline(TARGET_RATIO * e[0].mean, color="k", ls=":", label=f"target: {TARGET_RATIO}x the first")
-    for i, (name, method) in enumerate(references(cfg)):
-        tag = " (uses the simulator)" if method == "oracle" else ""
-        ax.axhline(summaries[name].metrics["exposure"].mean, color=f"C{i + 1}", ls="--", label=f"{name}{tag}")
+    for i, (name, _) in enumerate(references(cfg)):
+        s = summaries[name]
+        tag = " (uses the simulator)" if s.uses_simulator else ""
+        ax.axhline(s.metrics["exposure"].mean, color=f"C{i + 1}", ls="--", label=f"{name}{tag}")
     n = (cfg.maps[1] - cfg.maps[0]) * cfg.episodes
     ax.set(xlabel="updates", ylabel="exposure (s)", ylim=(0, None),
            title=f"{cfg.run_dir}: maps {cfg.maps[0]}..{cfg.maps[1] - 1} x {cfg.episodes} ({n} units)")  # fmt: skip

@@ -219,6 +219,22 @@ def test_run_writes_everything_and_a_rerun_skips_completed_units(tmp_path: Path)
     assert bigger.ran == {"pf-fov": 2} and bigger.skipped == {"pf-fov": 4}
 
 
+def test_the_oracle_is_labelled_under_any_name_and_every_row_gets_its_regret(tmp_path: Path) -> None:
+    out = tmp_path / "eval"
+    cfg = tiny(out, methods=("goal", "oracle", "short=oracle"), maps=(0, 1), episodes=1, gallery_maps=(),
+               option=("oracle.lookahead=4", "short.lookahead=2"))  # fmt: skip
+    evaluate(cfg)
+    md = (out / "summary.md").read_text()
+    assert "| oracle (uses the simulator, not deployable) | 1 |" in md
+    assert "| short (uses the simulator, not deployable) | 1 |" in md  # an alias of the oracle is no method either
+    assert "| goal | 1 |" in md
+    exposure = {m: float(read_csv(out / f"episodes-{m}.csv")[0]["exposure"]) for m in ("goal", "oracle", "short")}
+    regrets = md.split("## Regret to the oracle")[1]
+    for method in ("goal", "short"):
+        assert f"| {method} | 1 | {exposure[method] - exposure['oracle']:.2f} [" in regrets
+    assert "| oracle | 1 |" not in regrets
+
+
 def test_two_spawned_workers_give_the_same_episodes(tmp_path: Path) -> None:
     serial = evaluate(tiny(tmp_path / "serial", methods=("pf-fov", "greedy"), gallery_maps=()))
     parallel = evaluate(tiny(tmp_path / "parallel", methods=("pf-fov", "greedy"), workers=2, gallery_maps=()))

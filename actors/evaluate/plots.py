@@ -31,7 +31,7 @@ def plot_bars(summaries: Sequence[MethodSummary], reference: Reference, path: Pa
     ncols = 4
     nrows = math.ceil(len(METRICS) / ncols)
     fig, axes = plt.subplots(nrows, ncols, figsize=(4 * ncols, 3.2 * nrows), dpi=100, squeeze=False)
-    names = [method_label(s.method) for s in summaries]
+    names = [method_label(s) for s in summaries]
     x = np.arange(len(names))
     for ax, m in zip(axes.flat, METRICS, strict=False):
         mean = np.array([s.metrics[m.key].mean for s in summaries]) * m.scale
@@ -70,7 +70,7 @@ def plot_scatter(summaries: Sequence[MethodSummary], reference: Reference, path:
         sx, sy = s.metrics["exposure"], s.metrics["success"]
         xerr = np.nan_to_num([[sx.mean - sx.lo], [sx.hi - sx.mean]]).clip(min=0)
         yerr = np.nan_to_num([[sy.mean - sy.lo], [sy.hi - sy.mean]]).clip(min=0)
-        ax.errorbar(sx.mean, sy.mean, xerr=xerr, yerr=yerr, fmt="o", color=c, capsize=3, label=method_label(s.method))
+        ax.errorbar(sx.mean, sy.mean, xerr=xerr, yerr=yerr, fmt="o", color=c, capsize=3, label=method_label(s))
         paper = reference.get(s.method, {}).get(PAPER_SOURCE)
         if paper:
             ax.scatter(paper["exposure"], paper["success"], marker="D", facecolors="none", edgecolors=c)

@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
-from actors.evaluate.config import EvalConfig, validate
+from actors.evaluate.config import ORACLE, EvalConfig, validate
 from actors.evaluate.plots import plot_bars, plot_scatter
 from actors.evaluate.progress import Progress
 from actors.evaluate.results import LoadedRows, ResultsFileError, ResultsWriter, load_rows
@@ -172,7 +172,8 @@ def _evaluate_locked(
                 f"({failed[spec.name]} raised, see errors-{spec.name}.log)"
             )
         if rows:
-            summaries.append(summarize(spec.name, rows, cfg.bootstrap_resamples, cfg.bootstrap_seed, cfg.confidence))
+            summaries.append(summarize(spec.name, rows, cfg.bootstrap_resamples, cfg.bootstrap_seed, cfg.confidence,
+                                       uses_simulator=spec.method == ORACLE))  # fmt: skip
         d = loaded[spec.name]
         if d.torn or d.malformed or d.duplicates:
             notes.append(

@@ -112,6 +112,8 @@ class MethodSummary:
     """Summed low-level steps."""
     load1: float
     """Mean 1-minute load average of the machine at the ends of the episodes (timings mean little without it)."""
+    uses_simulator: bool = False
+    """The row is the oracle (under any label): a reference that reads the simulator, not a deployable method."""
 
     @property
     def episodes_per_s(self) -> float:
@@ -125,7 +127,12 @@ class MethodSummary:
 
 
 def summarize(
-    method: str, rows: Sequence[dict[str, Any]], resamples: int = 2000, seed: int = 0, confidence: float = 0.95
+    method: str,
+    rows: Sequence[dict[str, Any]],
+    resamples: int = 2000,
+    seed: int = 0,
+    confidence: float = 0.95,
+    uses_simulator: bool = False,
 ) -> MethodSummary:
     """Means and intervals of every METRICS entry over `rows` (one dict per episode, as in the CSVs)."""
     maps = np.array([int(r["map_seed"]) for r in rows])
@@ -146,7 +153,7 @@ def summarize(
     steps = sum(float(r["steps"]) for r in rows)
     load = np.array([float(r.get("load1", math.nan)) for r in rows])
     load1 = float(load[np.isfinite(load)].mean()) if np.isfinite(load).any() else math.nan
-    return MethodSummary(method, len(rows), len(set(maps.tolist())), metrics, wall, cpu, steps, load1)
+    return MethodSummary(method, len(rows), len(set(maps.tolist())), metrics, wall, cpu, steps, load1, uses_simulator)
 
 
 def paired_difference(

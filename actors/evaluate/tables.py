@@ -12,7 +12,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from actors.evaluate.config import FULL_EPISODES, FULL_MAPS, ORACLE, EvalConfig
+from actors.evaluate.config import FULL_EPISODES, FULL_MAPS, EvalConfig
 from actors.evaluate.stats import METRICS, Metric, MethodSummary, MetricSummary
 from actors.policies.oracle import USES_SIMULATOR
 from common.runinfo import git_revision
@@ -81,9 +81,9 @@ def load_reference(path: str | Path) -> Reference:
     return out
 
 
-def method_label(method: str) -> str:
-    """A method's name in tables: the oracle says it is no deployable method."""
-    return f"{method} ({USES_SIMULATOR})" if method == ORACLE else method
+def method_label(s: MethodSummary) -> str:
+    """A row's name in tables and plots: the oracle, under any label, says it is no deployable method."""
+    return f"{s.method} ({USES_SIMULATOR})" if s.uses_simulator else s.method
 
 
 def _fmt(m: Metric, value: float) -> str:
@@ -143,7 +143,7 @@ def summary_markdown(
     ]
     for s in summaries:
         lines.append(
-            f"| {method_label(s.method)} | {s.episodes} | " + " | ".join(_cell_ci(m, s.metrics[m.key]) for m in METRICS) + " |"
+            f"| {method_label(s)} | {s.episodes} | " + " | ".join(_cell_ci(m, s.metrics[m.key]) for m in METRICS) + " |"
         )
     if regrets:
         lines += [
@@ -253,7 +253,7 @@ def summary_latex(summaries: Sequence[MethodSummary], reference: Reference, conf
             ms = s.metrics[m.key]
             ci = f"{{\\scriptsize [{_fmt(m, ms.lo)}, {_fmt(m, ms.hi)}]}}"
             cells.append(f"{_fmt(m, ms.mean)} {ci}" if math.isfinite(ms.mean) else "--")
-        lines.append(" & ".join([_tex(method_label(s.method)), str(s.episodes), *cells]) + " \\\\")
+        lines.append(" & ".join([_tex(method_label(s)), str(s.episodes), *cells]) + " \\\\")
     # One row per paper method, however many of ours stand beside it.
     paper = list({PAPER_NAMES[s.method]: s.method for s in summaries if PAPER_SOURCE in reference.get(s.method, {})}.values())
     if paper:
