@@ -44,6 +44,7 @@ def learner(run_dir: Path, minutes: float, endpoint: str, *extra: str) -> subpro
         sys.executable, "-m", "learner", "--run-dir", str(run_dir), "--spawn-actors", "1", "--no-evaluator",
         "--endpoint", endpoint, "--namespace", f"haven/bench-resume-{os.getpid()}",
         "--save-replay", "--checkpoint-minutes", "1", "--max-minutes", str(minutes), "--progress-seconds", "2",
+        "--demos.route-episodes", "0",  # the figures are about resuming training, not the recording before it
         *extra,
     ]  # fmt: skip
     return subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -98,6 +98,7 @@ class Soak:
             "--endpoint", self.zcfg.endpoint, "--namespace", self.zcfg.namespace, "--spawn-actors", "0",
             "--max-minutes", str(a.minutes + 10), "--progress-seconds", str(a.sample_seconds),
             "--replay.capacity", str(a.replay_capacity), "--checkpoint-minutes", str(a.checkpoint_minutes),
+            "--demos.route-episodes", "0",  # memory over time under the actors' stream, not the recording
         ]  # fmt: skip
 
     def actor_command(self, i: int) -> list[str]:

@@ -343,25 +343,29 @@ class DQNConfig:
 @dataclasses.dataclass
 class DemoConfig:
     """Demonstrations seeding training, as in DQfD (Hester et al., 2018): a fixed set of a demonstrator's
-    decisions (`python -m actors.demos`: the oracle's or route's) mixed into every batch, with a large-margin
-    loss on them."""
+    decisions mixed into every batch, with a large-margin loss on them. By default the learner records route's
+    decisions (the rule over the actor's feature schema) before it trains; `--demos.route-episodes 0` trains
+    without demonstrations, as every run before this default did."""
 
     path: str = ""
-    """Demonstration file written by `python -m actors.demos`; empty = none (the default run)."""
+    """Demonstration file written by `python -m actors.demos` (the oracle's or route's decisions): the run's
+    demonstrations instead of the ones it would record (--demos.route-episodes); empty = record them."""
     ratio: float = 0.25
     """Fraction of each batch drawn uniformly from the demonstrations (the rest from the prioritized replay)."""
     margin: float = 0.8
     """Margin l of the supervised loss max_a [Q(h, a) + l [a != a_E]] - Q(h, a_E), over valid candidates."""
-    weight: float = 1.0
-    """Weight of that loss, averaged over a batch's demonstrations, beside the TD loss."""
-    pretrain_updates: int = 0
-    """Updates on demonstrations alone before any actor data is used (DQfD's pre-training). The actors start
-    after them, and they count against --max-minutes."""
-    route_episodes: int = 0
-    """Episodes of route's decisions (the rule over the actor's feature schema) the learner records before
-    it trains, into RUN_DIR/demos/route.npz (`python -m actors.demos --demonstrator route` as a child
-    process; a resumed run reuses the file); the recording counts against --max-minutes. 0 = none; not
-    with --demos.path."""
+    weight: float = 10.0
+    """Weight of that loss, averaged over a batch's demonstrations, beside the TD loss (10: docs/method.md,
+    "Route's demonstrations")."""
+    pretrain_updates: int = 2_000
+    """Updates on demonstrations alone before any actor data is used (DQfD's pre-training), in a run that has
+    demonstrations. The actors start after them, and they count against --max-minutes."""
+    route_episodes: int = 600
+    """Episodes of route's decisions the learner records before it trains, into RUN_DIR/demos/route.npz
+    (`python -m actors.demos --demonstrator route` as a child process; a resumed run reuses the file); the
+    recording counts against --max-minutes. 0 = none. None are recorded with --demos.path, nor for a method
+    route cannot teach: haven-paper (the paper's configuration trains as the paper did), lstm (it commands
+    headings) or a feature schema route does not read."""
     workers: int = 2
     """Worker processes recording those episodes."""
 
@@ -557,7 +561,7 @@ class LearnerConfig:
     replay: ReplayConfig = dataclasses.field(default_factory=ReplayConfig)
     """Prioritized replay."""
     demos: DemoConfig = dataclasses.field(default_factory=DemoConfig)
-    """Oracle demonstrations seeding training (off by default)."""
+    """Demonstrations seeding training (DQfD): by default 600 episodes of route's decisions, recorded first."""
     actor: ActorConfig = dataclasses.field(default_factory=ActorConfig)
     """Actors spawned by --spawn-actors or --serial, and the env used for evaluation."""
     zenoh: ZenohConfig = dataclasses.field(default_factory=ZenohConfig)
@@ -903,11 +907,6 @@ def _learner_run(cfg: LearnerConfig) -> str | None:
             return f"--actor.{name} is not for the learner's actors: they train with its weights (--evaluator adds the evaluator)"
     if cfg.serial and cfg.spawn_actors:
         return "--serial runs its one actor in this process: do not combine it with --spawn-actors"
-    if cfg.demos.pretrain_updates and not (cfg.demos.path or cfg.demos.route_episodes):
-        return ("--demos.pretrain-updates needs demonstrations: give --demos.path (python -m actors.demos writes "
-                "them) or --demos.route-episodes")
-    if cfg.demos.path and cfg.demos.route_episodes:
-        return "--demos.path and --demos.route-episodes are two sources of demonstrations: give one"
     return None
 
 

@@ -21,12 +21,12 @@ from pathlib import Path
 import tomli_w
 import torch
 
-from common.checkpoint import CheckpointError
+from common.checkpoint import CheckpointError, load_checkpoint
 from common.config import ConfigError, LearnerConfig, parse_cli, to_dict
 from common.files import check_writable_dir
 from common.runinfo import write_run_record
 from common.zenoh_session import ZenohSessionError, open_session, zenoh_config
-from learner.demos import record_route_demonstrations
+from learner.demos import record_route_demonstrations, resolve_demos
 from learner.learner import Learner
 from learner.metrics import MetricsSink, plot_learning_curve
 
@@ -133,6 +133,7 @@ def run(cfg: LearnerConfig, stop: threading.Event) -> Learner | None:
     """
     if not cfg.serial:
         zenoh_config(cfg.zenoh, "learner")  # a bad Zenoh config file is a config error, found before any file
+    cfg = resolve_demos(cfg)
     created = not Path(cfg.run_dir).exists()
     run_dir = prepare_run_dir(cfg)
     torch.set_num_threads(cfg.torch_threads)
@@ -151,6 +152,8 @@ def run(cfg: LearnerConfig, stop: threading.Event) -> Learner | None:
             link = ZenohLearnerLink(session, Keys(cfg.zenoh.namespace))
         recording = 0.0
         if cfg.demos.route_episodes:
+            if cfg.resume:  # an unreadable checkpoint fails before the recording writes anything
+                load_checkpoint(run_dir / "checkpoint.pt")
             recording = record_route_demonstrations(cfg, run_dir, stop)
             if recording is None:
                 log.info("stopped while recording route's demonstrations: nothing recorded, training not started")

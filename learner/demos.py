@@ -9,6 +9,7 @@ is a valid candidate. A file that fails any check is refused with what is wrong;
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import subprocess
@@ -22,7 +23,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from common.config import SUBGOAL_LEARNERS, ConfigError, LearnerConfig, method_env, to_dict
+from common.config import PAPER_METHODS, SUBGOAL_LEARNERS, ConfigError, LearnerConfig, method_env, to_dict
 from common.demo_file import DemoFileError, read_demo_file
 from common.features import ROUTE_SCHEMAS
 
@@ -84,22 +85,43 @@ class Demonstrations:
         return {name: a[rows] for name, a in self.items.items()}
 
 
+def _why_route_cannot_teach(cfg: LearnerConfig) -> str | None:
+    """None if route can demonstrate the method this run trains, else why not."""
+    schema = method_env(cfg.actor.policy, cfg.actor.env).candidates.features
+    if cfg.actor.policy in PAPER_METHODS:
+        return f"{cfg.actor.policy} trains as the paper did"
+    if cfg.actor.policy not in SUBGOAL_LEARNERS:
+        return f"{cfg.actor.policy} commands headings, not subgoals"
+    if schema not in ROUTE_SCHEMAS:
+        return f"route reads a schema of {ROUTE_SCHEMAS}, {cfg.actor.policy} learns over {schema!r}"
+    return None
+
+
+def resolve_demos(cfg: LearnerConfig) -> LearnerConfig:
+    """``cfg`` with the route demonstrations it will really record: none with --demos.path (that file is the
+    run's demonstrations) or for a method route cannot teach (logged)."""
+    if not cfg.demos.route_episodes:
+        return cfg
+    if not cfg.demos.path:
+        why_not = _why_route_cannot_teach(cfg)
+        if why_not is None:
+            return cfg
+        log.info("no route demonstrations: %s", why_not)
+    return dataclasses.replace(cfg, demos=dataclasses.replace(cfg.demos, route_episodes=0))
+
+
 def demonstrations_path(cfg: LearnerConfig, run_dir: Path) -> Path | None:
-    """The file the run's demonstrations are read from: --demos.path, the route demonstrations the learner
-    records in the run dir, or none."""
+    """The file the run's demonstrations are read from (``cfg`` resolved by resolve_demos): --demos.path, the
+    route demonstrations the learner records in the run dir, or none."""
     if cfg.demos.path:
         return Path(cfg.demos.path)
     return run_dir / ROUTE_DEMOS if cfg.demos.route_episodes else None
 
 
 def record_route_demonstrations(cfg: LearnerConfig, run_dir: Path, stop: threading.Event) -> float | None:
-    """Record ``cfg.demos.route_episodes`` of route's decisions in the run's pipeline unless the run dir holds
-    them already (a resumed run). Returns the seconds spent recording, or None if ``stop`` was set first
-    (nothing is written then)."""
-    schema = method_env(cfg.actor.policy, cfg.actor.env).candidates.features
-    if cfg.actor.policy not in SUBGOAL_LEARNERS or schema not in ROUTE_SCHEMAS:
-        raise ConfigError(f"--demos.route-episodes: route demonstrates subgoal choices over a schema of "
-                          f"{ROUTE_SCHEMAS}; {cfg.actor.policy} learns over {schema!r}: give --demos.route-episodes 0")  # fmt: skip
+    """Record ``cfg.demos.route_episodes`` of route's decisions in the run's pipeline (``cfg`` resolved by
+    resolve_demos) unless the run dir holds them already (a resumed run). Returns the seconds spent recording,
+    or None if ``stop`` was set first (nothing is written then)."""
     path = run_dir / ROUTE_DEMOS
     seconds = 0.0
     if not path.exists():

@@ -31,7 +31,7 @@ from common.wire import (
     REASONS, WireError, check_id, decode_episode, decode_transitions, encode_stats, encode_weights, item_shapes,
 )
 from common.demo_file import DemoFileError
-from learner.demos import Demonstrations, demonstrations_path
+from learner.demos import Demonstrations, demonstrations_path, resolve_demos
 from learner.dqn import DoubleDQN
 from learner.replay import PrioritizedReplay, ReplayFileError, SamplesPerInsertLimiter
 
@@ -54,7 +54,7 @@ def resolve_model(cfg: LearnerConfig) -> LearnerConfig:
 
 class Learner:
     def __init__(self, cfg: LearnerConfig, link: LearnerLink, run_dir: str | Path, recorder=None, metrics=None):
-        cfg = resolve_model(cfg)
+        cfg = resolve_demos(resolve_model(cfg))
         self.cfg = cfg
         self.link = link
         self.run_dir = Path(run_dir)

@@ -119,7 +119,8 @@ def test_after_the_run_a_signal_ends_the_learner_again(tmp_path: Path) -> None:
     """main() turns SIGINT/SIGTERM into a clean stop during the run; once it is over they act as before, so
     nothing that still runs at exit can make the process survive them."""
     before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-    code = learner_main(["--run-dir", str(tmp_path / "run"), "--endpoint", free_tcp_endpoint(), "--max-minutes", "0.01"])
+    code = learner_main(["--run-dir", str(tmp_path / "run"), "--endpoint", free_tcp_endpoint(), "--max-minutes", "0.01",
+                         "--demos.route-episodes", "0"])  # fmt: skip
     assert code == 0
     assert {sig: signal.getsignal(sig) for sig in before} == before
 

@@ -11,7 +11,7 @@ import pytest
 from actors.policies import make_policy
 from actors.rollout import run_episode
 from common.checkpoint import load_checkpoint
-from common.config import EnvConfig, WorldConfig
+from common.config import DemoConfig, EnvConfig, WorldConfig, to_dict
 from common.model import DTQN
 from common.networks import load_dtqn
 from common.pipeline import env_from_record, settings_read
@@ -27,11 +27,15 @@ def lookahead(env: EnvConfig) -> EnvConfig:
     return dataclasses.replace(env, candidates=dataclasses.replace(env.candidates, features="lookahead"))
 
 
+DEFAULT = "haven-im-rdemo10-seed0.pt"
+"""The default's network: the README's first row, trained by the quick start's defaults."""
+
 # name: (method, the pipeline it was trained in)
 CLAIMS = {
     "haven-im-seed0.pt": ("haven", EnvConfig()),
     "haven-im-rdemo10-seed0.pt": ("haven", EnvConfig()),
     "haven-k1-im-seed0.pt": ("haven-k1", k1(EnvConfig())),
+    "haven-k1-im-rdemo10-seed0.pt": ("haven-k1", k1(EnvConfig())),
     "haven-la-seed0.pt": ("haven", lookahead(EnvConfig())),
     "haven-k1-la-seed0.pt": ("haven-k1", k1(lookahead(EnvConfig()))),
 }
@@ -51,3 +55,9 @@ def test_a_network_in_git_was_trained_in_its_pipeline_and_runs_an_episode(name):
     assert isinstance(net, DTQN) and net.cfg.history == pipeline.candidates.history
     short = EnvConfig(world=WorldConfig(max_steps=40))
     assert run_episode(make_policy(method, checkpoint=str(path)), True, short, 0, 0)["steps"] > 0
+
+
+def test_the_defaults_network_was_trained_with_todays_default_demonstrations():
+    trained_with = load_checkpoint(NETWORKS / DEFAULT)["config"]
+    assert trained_with["actor"]["policy"] == "haven"
+    assert trained_with["demos"] == to_dict(DemoConfig()), "the default's training changed: retrain the network in git"

@@ -21,7 +21,7 @@ from common.config import ActorConfig, ConfigError, DemoConfig, EnvConfig, Learn
 from common.link import LocalLink
 from common.networks import build_model
 from learner.__main__ import run
-from learner.demos import DemoFileError, Demonstrations
+from learner.demos import DemoFileError, Demonstrations, resolve_demos
 from learner.dqn import DoubleDQN
 from learner.learner import Learner
 from tests.test_training import small_config
@@ -175,8 +175,6 @@ def test_pretraining_happens_before_the_actor_and_resume_keeps_the_count(demo_fi
 
 def test_config_and_command_line_errors(demo_file, tmp_path, capsys):
     path, _ = demo_file
-    with pytest.raises(ConfigError, match="--demos.pretrain-updates needs demonstrations"):
-        parse_cli(LearnerConfig, ["--demos.pretrain-updates", "5"], "")
     with pytest.raises(ConfigError, match="--demos.ratio"):
         parse_cli(LearnerConfig, ["--demos.ratio", "1.0"], "")
     assert demos_main(["--out", str(path)]) == 2
@@ -244,11 +242,25 @@ def test_the_learner_records_route_demonstrations_once_and_counts_their_time(tmp
     recorded = path.stat().st_mtime_ns
     resumed = run(dataclasses.replace(cfg, resume=True, max_updates=8), threading.Event())
     assert resumed.dqn.updates == 8 and path.stat().st_mtime_ns == recorded  # reused, not recorded again
-    with pytest.raises(ConfigError, match="two sources"):
-        parse_cli(LearnerConfig, ["--demos.path", str(path), "--demos.route-episodes", "2"], "")
-    paper = dataclasses.replace(cfg, run_dir=str(tmp_path / "paper"), actor=dataclasses.replace(cfg.actor, policy="haven-paper"))
-    with pytest.raises(ConfigError, match="route-episodes 0"):
-        run(paper, threading.Event())
+
+
+def test_by_default_the_learner_records_route_demonstrations_where_route_can_teach(caplog):
+    """The default run (the quick start) records route's decisions; a file given, the paper's configuration,
+    the heading method and a schema route does not read record none, and the log says why."""
+    default = resolve_demos(LearnerConfig())
+    assert default.demos == DemoConfig() and default.demos.route_episodes > 0 and default.demos.pretrain_updates > 0
+    given = parse_cli(LearnerConfig, ["--demos.path", "oracle.npz"], "")
+    assert resolve_demos(given).demos.route_episodes == 0  # the file is the run's demonstrations
+    refused = {
+        "trains as the paper did": ["--actor.policy", "haven-paper"],
+        "commands headings": ["--actor.policy", "lstm", "--model.arch", "lstm"],
+        "route reads a schema": ["--actor.env.candidates.features", "exposure"],
+    }
+    for why, flags in refused.items():
+        caplog.clear()
+        with caplog.at_level("INFO", logger="learner"):
+            assert resolve_demos(parse_cli(LearnerConfig, flags, "")).demos.route_episodes == 0
+        assert why in caplog.text
 
 
 def test_the_learner_records_route_demonstrations_for_the_lstm_subgoal_baseline(tmp_path):
@@ -259,5 +271,3 @@ def test_the_learner_records_route_demonstrations_for_the_lstm_subgoal_baseline(
     cfg = dataclasses.replace(cfg, actor=actor, model=dataclasses.replace(cfg.model, arch="lstm"))
     learner = run(cfg, threading.Event())
     assert learner.dqn.updates == 4 and learner.demos.meta["demonstrator"] == "route"
-    with pytest.raises(ConfigError, match="route-episodes 0"):
-        run(dataclasses.replace(cfg, run_dir=str(tmp_path / "lstm"), actor=dataclasses.replace(actor, policy="lstm")), threading.Event())

@@ -481,7 +481,7 @@ def test_learner_and_actors_processes_train_through_the_router(
             [sys.executable, "-m", "learner", "--namespace", NS, "--zenoh.config-file", str(deployment.learner_config),
              "--run-dir", str(run_dir), "--max-updates", "3", "--replay.min-size", "16", "--dqn.batch-size", "16",
              "--replay.samples-per-insert", "4", "--replay.capacity", "2000", "--publish-every", "2",
-             "--progress-seconds", "1",
+             "--progress-seconds", "1", "--demos.route-episodes", "0",
              "--actor.env.world.max-steps", "200"],
             cwd=REPO, capture_output=True, text=True, timeout=150,
         )  # fmt: skip

@@ -60,7 +60,7 @@ ACTOR_FLAGS = ("--publish-batch", str(ACTOR_BATCH), "--env.world.max-steps", "20
 LEARNER_FLAGS = (
     "--spawn-actors", "0", "--replay.capacity", "20000", "--replay.min-size", "64",
     "--replay.samples-per-insert", "4", "--publish-every", "5", "--progress-seconds", "0.5",
-    "--actor.env.world.max-steps", "200",
+    "--actor.env.world.max-steps", "200", "--demos.route-episodes", "0",
 )  # fmt: skip
 
 

@@ -39,6 +39,7 @@ from actors.variable_client import VariableClient
 from actors.world import World
 from common.config import (
     ActorConfig,
+    DemoConfig,
     DQNConfig,
     EnvConfig,
     LearnerConfig,
@@ -321,7 +322,7 @@ def _serial_config(run_dir, policy: str, model: ModelConfig, max_steps: int) -> 
     return LearnerConfig(
         run_dir=str(run_dir), serial=True, max_updates=6, progress_seconds=60.0, publish_every=3, model=model,
         dqn=DQNConfig(batch_size=16), replay=ReplayConfig(capacity=2_000, min_size=16, samples_per_insert=4.0),
-        actor=actor,
+        actor=actor, demos=DemoConfig(route_episodes=0),
     )  # fmt: skip
 
 

@@ -17,6 +17,7 @@ from common.checkpoint import CheckpointError, load_checkpoint
 from common.config import (
     ActorConfig,
     ConfigError,
+    DemoConfig,
     DQNConfig,
     EnvConfig,
     LearnerConfig,
@@ -48,6 +49,7 @@ def small_config(run_dir, **overrides) -> LearnerConfig:
         publish_every=5,
         progress_seconds=0.5,
         actor=actor,
+        demos=DemoConfig(route_episodes=0),  # recording route's 600 episodes is the quick start's, not a test's
     )
     return dataclasses.replace(cfg, **overrides)
 
