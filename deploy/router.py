@@ -97,7 +97,10 @@ def run_router(config: zenoh.Config, stop: threading.Event, close_timeout: float
     session = zenoh.open(config)
     try:
         print(f"router {session.zid()} listening on {_json(config, 'listen/endpoints')}", flush=True)
-        stop.wait()
+        # Polled, not one untimed wait: SIGTERM may be delivered to one of Zenoh's threads, and the Python
+        # handler then runs only when the main thread next wakes, which an untimed wait never does.
+        while not stop.wait(0.2):
+            pass
     finally:
         problem = close_within(session, close_timeout)
     return problem

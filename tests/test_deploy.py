@@ -401,6 +401,36 @@ def test_router_launcher_warns_about_an_unsecured_config(tmp_path: Path) -> None
         assert expected in warnings
 
 
+def _thread_taking_sigterm(pid: int) -> int | None:
+    """A thread of process ``pid`` other than its main one that does not block SIGTERM, or None."""
+    for task in sorted(Path(f"/proc/{pid}/task").iterdir()):
+        status = dict(line.split(":\t", 1) for line in (task / "status").read_text().splitlines() if ":\t" in line)
+        if int(task.name) != pid and not int(status["SigBlk"], 16) & (1 << (signal.SIGTERM - 1)):
+            return int(task.name)
+    return None
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux's /proc to pick a thread")
+def test_a_router_ends_on_a_sigterm_that_one_of_zenohs_threads_takes(deployment: Deployment) -> None:
+    """The kernel may hand a process's SIGTERM to any thread that does not block it; Python runs its handler
+    in the main thread only when that thread wakes, so the router must not sleep in one untimed wait."""
+    import ctypes
+
+    tgkill = getattr(ctypes.CDLL(None, use_errno=True), "tgkill", None)
+    if tgkill is None:
+        pytest.skip("this libc has no tgkill")
+    router = Router(deployment.router_config)
+    tid = _thread_taking_sigterm(router.proc.pid)
+    if tid is None:
+        router.stop()
+        pytest.skip("every thread of the router blocks SIGTERM")
+    assert tgkill(router.proc.pid, tid, signal.SIGTERM) == 0, ctypes.get_errno()
+    try:
+        assert router.proc.wait(timeout=DEADLINE) == 0
+    finally:
+        router.stop()
+
+
 def test_router_close_is_bounded_so_a_signal_always_ends_the_process() -> None:
     """Zenoh's close can stall on a link (eclipse-zenoh/zenoh#1267); the router then exits anyway, saying so."""
     from deploy.router import close_within
