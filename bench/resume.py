@@ -31,7 +31,7 @@ from pathlib import Path
 
 from actors.evaluate import EvalConfig, evaluate
 from common.checkpoint import load_checkpoint
-from common.config import LearnerConfig
+from common.config import DemoConfig, LearnerConfig
 from common.link import LocalLink
 from common.zenoh_session import free_tcp_endpoint
 from learner.learner import Learner
@@ -90,7 +90,8 @@ def main() -> None:
     run_dir = base / "run"
     try:
         untrained = base / "untrained"  # the seed-0 network the run starts from, before any update
-        Learner(LearnerConfig(run_dir=str(untrained)), LocalLink(), untrained).checkpoint()
+        untrained_cfg = LearnerConfig(run_dir=str(untrained), demos=DemoConfig(route_episodes=0))
+        Learner(untrained_cfg, LocalLink(), untrained).checkpoint()
 
         endpoint = free_tcp_endpoint()  # a run already training on the default port is left alone
         proc = learner(run_dir, 99, endpoint)
