@@ -411,7 +411,7 @@ def _thread_taking_sigterm(pid: int) -> int | None:
 
 
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux's /proc to pick a thread")
-def test_a_router_ends_on_a_sigterm_that_one_of_zenohs_threads_takes(deployment: Deployment) -> None:
+def test_a_router_ends_on_a_sigterm_that_one_of_zenohs_threads_takes(deployment: Deployment, tmp_path: Path) -> None:
     """The kernel may hand a process's SIGTERM to any thread that does not block it; Python runs its handler
     in the main thread only when that thread wakes, so the router must not sleep in one untimed wait."""
     import ctypes
@@ -419,7 +419,9 @@ def test_a_router_ends_on_a_sigterm_that_one_of_zenohs_threads_takes(deployment:
     tgkill = getattr(ctypes.CDLL(None, use_errno=True), "tgkill", None)
     if tgkill is None:
         pytest.skip("this libc has no tgkill")
-    router = Router(deployment.router_config)
+    config = read_config(deployment.router_config)
+    config["listen"]["endpoints"] = [f"tls/127.0.0.1:{free_port()}"]  # the module's router holds the usual port
+    router = Router(write_config(tmp_path / "router.json5", config))
     tid = _thread_taking_sigterm(router.proc.pid)
     if tid is None:
         router.stop()
