@@ -23,6 +23,10 @@ def k1(env: EnvConfig) -> EnvConfig:
     return dataclasses.replace(env, candidates=dataclasses.replace(env.candidates, history=1))
 
 
+def exposure_priced(env: EnvConfig, w_exposed: float, w_collision: float) -> EnvConfig:
+    return dataclasses.replace(env, reward=dataclasses.replace(env.reward, w_exposed=w_exposed, w_collision=w_collision))
+
+
 def lookahead(env: EnvConfig) -> EnvConfig:
     return dataclasses.replace(env, candidates=dataclasses.replace(env.candidates, features="lookahead"))
 
@@ -34,6 +38,7 @@ DEFAULT = "haven-im-rdemo10-seed0.pt"
 CLAIMS = {
     "haven-im-seed0.pt": ("haven", EnvConfig()),
     "haven-im-rdemo10-seed0.pt": ("haven", EnvConfig()),
+    "haven-im-rdemo-r30-seed0.pt": ("haven", exposure_priced(EnvConfig(), 30.0, 15.0)),
     "haven-k1-im-seed0.pt": ("haven-k1", k1(EnvConfig())),
     "haven-k1-im-rdemo10-seed0.pt": ("haven-k1", k1(EnvConfig())),
     "haven-la-seed0.pt": ("haven", lookahead(EnvConfig())),
