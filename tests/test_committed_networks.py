@@ -24,7 +24,8 @@ def k1(env: EnvConfig) -> EnvConfig:
 
 
 def exposure_priced(env: EnvConfig, w_exposed: float, w_collision: float) -> EnvConfig:
-    return dataclasses.replace(env, reward=dataclasses.replace(env.reward, w_exposed=w_exposed, w_collision=w_collision))
+    reward = dataclasses.replace(env.reward, w_exposed=w_exposed, w_collision=w_collision)
+    return dataclasses.replace(env, reward=reward)
 
 
 def lookahead(env: EnvConfig) -> EnvConfig:
