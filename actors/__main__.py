@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from actors.policies import is_subgoal_policy, make_policy
+from actors.policies import act_single_threaded, is_subgoal_policy, make_policy
 from actors.rollout import run_episode
 from common.config import LEARNED_METHODS, ActorConfig, ConfigError, parse_cli
 from common.files import check_writable_file
@@ -36,6 +36,7 @@ def run_local(cfg: ActorConfig) -> int:
         policy = make_policy(cfg.policy, **kwargs)
     except (ValueError, OSError) as exc:  # a missing, corrupt or wrong-kind checkpoint
         raise ConfigError(f"--checkpoint: {exc}" if cfg.checkpoint else str(exc)) from None
+    act_single_threaded()
     results = []
     start = time.perf_counter()
     try:

@@ -22,10 +22,9 @@ import uuid
 from collections import deque
 
 import numpy as np
-import torch
 
 from actors.adder import SMDPAdder
-from actors.policies import is_subgoal_policy, make_policy
+from actors.policies import act_single_threaded, is_subgoal_policy, make_policy
 from actors.variable_client import VariableClient
 from common.config import ActorConfig, ConfigError, EnvConfig
 from common.link import ActorLink
@@ -233,7 +232,7 @@ def _actor_process(cfg: ActorConfig, index: int, session=None) -> None:
     from common.wire import Keys
     from common.zenoh_session import open_session
 
-    torch.set_num_threads(1)
+    act_single_threaded()
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

@@ -22,6 +22,7 @@ from actors.bridge.planner import make_selector
 from actors.bridge.ros2_runtime import Ros2Unavailable, import_rclpy
 from actors.bridge.zenoh_io import Bridge
 from actors.bridge.sim_robot import SimRobotConfig, open_robot_session, run_sim_robot, sim_for_bridge
+from actors.policies import act_single_threaded
 from common.config import ZenohConfig
 
 log = logging.getLogger("actors.bridge")
@@ -66,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         if app.transport == "rclpy":
             import_rclpy(reexec=True)  # before any work: it may restart this process with the wheels' libraries
         selector = make_selector(app.bridge)  # a bad checkpoint fails here, before any session opens
+        act_single_threaded()
         if app.transport == "rclpy":
             from actors.bridge.ros2_app import run as run_rclpy
         else:

@@ -12,7 +12,6 @@ import json
 import multiprocessing as mp
 import os
 import re
-import sys
 import time
 import traceback
 from collections.abc import Iterator, Sequence
@@ -20,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from actors.evaluate.config import EvalConfig
-from actors.policies import LOW_LEVEL, METHODS, SUBGOAL, is_subgoal_policy, make_policy
+from actors.policies import LOW_LEVEL, METHODS, SUBGOAL, act_single_threaded, is_subgoal_policy, make_policy
 from actors.rollout import policy_env, run_episode
 from common.config import ConfigError, EnvConfig, to_dict
 from common.pipeline import settings_read
@@ -146,8 +145,7 @@ class Runner:
         self.specs = {s.name: s for s in specs}
         policies = policies or {}
         self.policies = {s.name: policies[s.name] if s.name in policies else make_policy(s.method, **s.kwargs) for s in specs}
-        if "torch" in sys.modules:
-            sys.modules["torch"].set_num_threads(1)
+        act_single_threaded()
 
     def run(self, task: Task) -> Outcome:
         """(task, metrics row or None, error text); a failing episode is reported, not raised."""

@@ -8,11 +8,12 @@ Low-level policies command the agent every dt; subgoal policies choose candidate
 from __future__ import annotations
 
 import importlib
+import sys
 from typing import Any
 
 from common.methods import LOW_LEVEL, METHODS, SUBGOAL, is_subgoal_policy
 
-__all__ = ["LOW_LEVEL", "METHODS", "SUBGOAL", "is_subgoal_policy", "make_policy"]
+__all__ = ["LOW_LEVEL", "METHODS", "SUBGOAL", "act_single_threaded", "is_subgoal_policy", "make_policy"]
 
 
 def make_policy(name: str, **kwargs: Any):
@@ -22,3 +23,13 @@ def make_policy(name: str, **kwargs: Any):
     if cls == "HavenPolicy":  # one class, several configurations: the name says which
         kwargs = {"method": name, **kwargs}
     return getattr(importlib.import_module(module), cls)(**kwargs)
+
+
+def act_single_threaded() -> None:
+    """One intra-op torch thread for acting, if torch is loaded (a learned method's policy loads it). A decision
+    is one forward pass on one observation, bound by op dispatch, and a second thread only contends with the
+    world, the features and any other process: on 2 cores, 1.13x slower idle and 3.3x slower at the median
+    (128 ms p95 against 6.5) beside two busy evaluation workers (bench/act_threads.py)."""
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(1)
