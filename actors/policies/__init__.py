@@ -28,8 +28,7 @@ def make_policy(name: str, **kwargs: Any):
 def act_single_threaded() -> None:
     """One intra-op torch thread for acting, if torch is loaded (a learned method's policy loads it). A decision
     is one forward pass on one observation, bound by op dispatch, and a second thread only contends with the
-    world, the features and any other process: on 2 cores, 1.13x slower idle and 3.3x slower at the median
-    (128 ms p95 against 6.5) beside two busy evaluation workers (bench/act_threads.py)."""
+    world, the features and any other process (bench/act_threads.py; figures in docs/3d-transfer.md)."""
     torch = sys.modules.get("torch")
     if torch is not None:
         torch.set_num_threads(1)
