@@ -25,7 +25,7 @@ from pathlib import Path
 
 from actors.evaluate import EvalConfig, MethodSummary, evaluate, summary_command
 from common.checkpoint import CheckpointError, load_checkpoint
-from common.config import ConfigError, EnvConfig, method_env, paper_env
+from common.config import PAPER_PRICES, ConfigError, EnvConfig, method_env, paper_env
 from common.pipeline import env_from_record, settings_read
 from common.runinfo import git_revision
 
@@ -40,6 +40,12 @@ def _reward(env: EnvConfig, **changes) -> EnvConfig:
 
 def _hiding(env: EnvConfig, **changes) -> EnvConfig:
     return dataclasses.replace(env, hiding=dataclasses.replace(env.hiding, **changes))
+
+
+def paper_prices(env: EnvConfig) -> EnvConfig:
+    """The paper's prices of a seen step and a contact (w_exposed 2, w_collision 5): the previous default,
+    which the networks of the rows built on it were trained at."""
+    return _reward(env, **PAPER_PRICES)
 
 
 def constant_velocity_features(env: EnvConfig) -> EnvConfig:
@@ -72,23 +78,24 @@ ROWS: tuple[tuple[str, str, Callable[[EnvConfig], EnvConfig], str], ...] = (
     ("paper+hiding", "paper, with the hiding tracker", lambda e: dataclasses.replace(paper_env(e), tracker="hiding"), ""),
     ("paper+cover", "paper, with the cover candidates", lambda e: _candidates(paper_env(e), **COVER), ""),
     ("paper+H8", "paper, with H = 8", lambda e: _candidates(paper_env(e), decision_steps=8), ""),
-    ("default", "the default (hiding tracker with heading hypotheses, H = 8, imagined features, goal shaping; the paper's candidates)", lambda e: e, "haven"),
-    ("default-imagined", "default, with the lookahead features (straight routes on heading hypotheses: the previous default)", lookahead_features, "haven"),
-    ("default-exposure", "default, with the exposure features (no route lookahead: an earlier default)", exposure_features, "haven"),
+    ("default", "the default (hiding tracker with heading hypotheses, H = 8, imagined features, goal shaping, a seen step priced 30; the paper's candidates)", lambda e: e, "haven"),
+    ("default-prices", "default, at the paper's prices of a seen step and a contact (w_exposed 2, w_collision 5: the previous default, which the rows below it but the exposed6 ones build on)", paper_prices, "haven"),
+    ("default-imagined", "default-prices, with the lookahead features (straight routes on heading hypotheses: the default before the imagined features)", lambda e: lookahead_features(paper_prices(e)), "haven"),
+    ("default-exposure", "default-prices, with the exposure features (no route lookahead: an earlier default)", lambda e: exposure_features(paper_prices(e)), "haven"),
     ("default-pf", "default, with the potential field", lambda e: dataclasses.replace(e, tracker="pf"), ""),
     ("default-H20", "default, with H = 20", lambda e: _candidates(e, decision_steps=20), ""),
-    ("default+cover", "default, with the cover candidates (C = 15)", lambda e: _candidates(e, **COVER), "haven"),
-    ("default+wait", "default, with a wait candidate (for H steps the tracker holds where the agent is, moving only to leave a cone)", lambda e: _candidates(e, wait=True), "haven"),
-    ("default+exposed6", "default, exposure and contact penalties x3 (w_exposed 6, w_collision 15)", lambda e: _reward(e, w_exposed=6.0, w_collision=15.0), "haven"),
-    ("default+3step", "default, trained with 3-step returns (--actor.n-step 3)", lambda e: e, "haven"),
-    ("default+target2000", "default, trained with the target network copied every 2,000 updates instead of 500 (--dqn.target-period 2000)", lambda e: e, "haven"),
-    ("default-exposure+drift-features", "default-exposure, with path_seen and stay_seen predicted along the tracker's heading hypotheses (feature_heading_spread -1 0 1)", lambda e: _candidates(exposure_features(e), feature_heading_spread=(-1.0, 0.0, 1.0)), "haven"),
-    ("default-cv", "default, the hiding tracker at constant velocity (no heading hypotheses, exposure weight 12, the exposure features: an earlier default)", constant_velocity, "haven"),
-    ("default-cv-H20", "default-cv, with H = 20", lambda e: _candidates(constant_velocity(e), decision_steps=20), ""),
-    ("default-cv+cover", "default-cv, with the cover candidates (C = 15)", lambda e: _candidates(constant_velocity(e), **COVER), "haven"),
-    ("default-cv+exposed6", "default-cv, exposure and contact penalties x3 (w_exposed 6, w_collision 15)", lambda e: _reward(constant_velocity(e), w_exposed=6.0, w_collision=15.0), "haven"),
-    ("default-cv+3step", "default-cv, trained with 3-step returns (--actor.n-step 3)", constant_velocity, "haven"),
-    ("default-cv+dqfd", "default-cv, trained with oracle demonstrations (DQfD, --demos.path)", constant_velocity, "haven"),
+    ("default+cover", "default-prices, with the cover candidates (C = 15)", lambda e: _candidates(paper_prices(e), **COVER), "haven"),
+    ("default+wait", "default-prices, with a wait candidate (for H steps the tracker holds where the agent is, moving only to leave a cone)", lambda e: _candidates(paper_prices(e), wait=True), "haven"),
+    ("default+exposed6", "default, exposure and contact penalties x3 of the paper's (w_exposed 6, w_collision 15)", lambda e: _reward(e, w_exposed=6.0, w_collision=15.0), "haven"),
+    ("default+3step", "default-prices, trained with 3-step returns (--actor.n-step 3)", paper_prices, "haven"),
+    ("default+target2000", "default-prices, trained with the target network copied every 2,000 updates instead of 500 (--dqn.target-period 2000)", paper_prices, "haven"),
+    ("default-exposure+drift-features", "default-exposure, with path_seen and stay_seen predicted along the tracker's heading hypotheses (feature_heading_spread -1 0 1)", lambda e: _candidates(exposure_features(paper_prices(e)), feature_heading_spread=(-1.0, 0.0, 1.0)), "haven"),
+    ("default-cv", "default-prices, the hiding tracker at constant velocity (no heading hypotheses, exposure weight 12, the exposure features: an earlier default)", lambda e: constant_velocity(paper_prices(e)), "haven"),
+    ("default-cv-H20", "default-cv, with H = 20", lambda e: _candidates(constant_velocity(paper_prices(e)), decision_steps=20), ""),
+    ("default-cv+cover", "default-cv, with the cover candidates (C = 15)", lambda e: _candidates(constant_velocity(paper_prices(e)), **COVER), "haven"),
+    ("default-cv+exposed6", "default-cv, exposure and contact penalties x3 of the paper's (w_exposed 6, w_collision 15)", lambda e: _reward(constant_velocity(e), w_exposed=6.0, w_collision=15.0), "haven"),
+    ("default-cv+3step", "default-cv, trained with 3-step returns (--actor.n-step 3)", lambda e: constant_velocity(paper_prices(e)), "haven"),
+    ("default-cv+dqfd", "default-cv, trained with oracle demonstrations (DQfD, --demos.path)", lambda e: constant_velocity(paper_prices(e)), "haven"),
 )  # fmt: skip
 """(directory, description, the row's env from the default one, the trained method of that pipeline)."""
 

@@ -153,7 +153,8 @@ class CandidateConfig:
 
 @dataclasses.dataclass
 class RewardConfig:
-    """Per-low-level-step reward terms (SPEC section 3, defaults from the authors' code).
+    """Per-low-level-step reward terms (SPEC section 3; the defaults are the authors' code's but for the prices
+    of a seen step and a contact: PAPER_PRICES has the paper's).
 
     shaping 'goal' (the default) pays potential-based shaping on the goal distance instead of the paper's
     per-leg progress and subgoal bonus, which pay for detours (about 73 per episode under uniform choice
@@ -172,10 +173,13 @@ class RewardConfig:
     """shaping 'paper': weight of subgoal progress d_{t-1}^sub - d_t^sub (per m)."""
     w_goal_progress: float = 0.5
     """shaping 'paper': weight of goal progress (per m)."""
-    w_exposed: float = 2.0
-    """Penalty per step in which the agent is seen."""
-    w_collision: float = 5.0
-    """Penalty per step in contact."""
+    w_exposed: float = 30.0
+    """Penalty per step in which the agent is seen. The paper's 2.0 (PAPER_PRICES) makes the reward sum prefer
+    shorter, more seen routes to the rule's; it ties the two near 36 (docs/method.md, "A seen second priced as
+    the rule's detours buy it"). Two seeds at 30 are seen 0.040 s less than two at 2.0, at the same success."""
+    w_collision: float = 15.0
+    """Penalty per step in contact (the paper's 5.0): the threefold price tried first with w_exposed 6 and kept
+    at 30, so the two priced runs differ only in w_exposed."""
     w_time: float = 0.1
     """Penalty per step."""
     b_subgoal: float = 3.0
@@ -313,9 +317,9 @@ class ModelConfig:
     """Look-ahead advice (Wiewiora et al., ICML 2003): Q = the DTQN's output - route_advice * each candidate's
     route cost (via_seen + 0.1 via_time, common.features.route_cost), so the DTQN learns the correction to
     the route rule's price, which state-action potential-based shaping leaves the optimal policy unchanged
-    by, and the untrained network (its head starts at zero) chooses as the rule does. 8 = w_exposed / dt,
-    the reward's price of a second seen; 0 (the default) is off. Needs a route schema (lookahead, detour,
-    imagined) and the DTQN."""
+    by, and the untrained network (its head starts at zero) chooses as the rule does. 8 = w_exposed / dt
+    at the paper's w_exposed (2), the price of a second seen it was tried with; 0 (the default) is off. Needs a
+    route schema (lookahead, detour, imagined) and the DTQN."""
 
 
 @dataclasses.dataclass
@@ -412,14 +416,19 @@ class EnvConfig:
 
 TRACKERS = ("hiding", "pf")
 
+PAPER_PRICES = {"w_exposed": 2.0, "w_collision": 5.0}
+"""The paper's prices of a seen step and a contact (SPEC section 3), the default's until it moved to 30 and 15:
+the networks trained before then were trained at these."""
+
 
 def paper_env(env: EnvConfig) -> EnvConfig:
     """SPEC sections 2-3 exactly as written, on `env`'s world (SPEC section 7's `paper` configuration):
-    obstacle centroids + goal (C = 9), the 16-D schema, the paper's reward, H = 20, the potential field."""
+    obstacle centroids + goal (C = 9), the 16-D schema, the paper's reward (its shaping and PAPER_PRICES,
+    whatever `env` prices), H = 20, the potential field."""
     candidates = dataclasses.replace(
         env.candidates, generator="paper", features="paper", wait=False, max_candidates=9, decision_steps=20
     )
-    reward = dataclasses.replace(env.reward, shaping="paper")
+    reward = dataclasses.replace(env.reward, shaping="paper", **PAPER_PRICES)
     return dataclasses.replace(env, candidates=candidates, reward=reward, tracker="pf")
 
 

@@ -6,7 +6,9 @@ import dataclasses
 
 import pytest
 
-from actors.ablation import ROWS, AblationConfig, _candidates, _check_pipeline, _reward, constant_velocity, exposure_features, run, summary
+from actors.ablation import (
+    ROWS, AblationConfig, _candidates, _check_pipeline, _reward, constant_velocity, exposure_features, paper_prices, run, summary
+)  # fmt: skip
 from common.checkpoint import save_checkpoint
 from common.config import ConfigError, EnvConfig, ModelConfig, paper_env
 from common.features import feature_names
@@ -18,20 +20,25 @@ def test_rows_change_one_thing_each_against_their_anchor():
     envs = {name: make(EnvConfig()) for name, _, make, _ in ROWS}
     paper, default = envs["paper"], envs["default"]
     assert default == EnvConfig()
+    # The rows whose networks were trained before the default's prices moved build on the previous default.
+    prices = envs["default-prices"]
+    assert prices == _reward(default, w_exposed=2.0, w_collision=5.0) and prices.reward.shaping == "goal"
+    assert (paper.reward.w_exposed, paper.reward.w_collision) == (2.0, 5.0), "the paper keeps its prices"
     assert (paper.tracker, paper.candidates.generator, paper.candidates.decision_steps) == ("pf", "paper", 20)
     assert envs["paper+hiding"].tracker == "hiding" and envs["paper+hiding"].candidates == paper.candidates
     assert envs["paper+cover"].candidates.generator == "cover" and envs["paper+cover"].tracker == "pf"
     assert envs["paper+H8"].candidates.decision_steps == 8 and envs["paper+H8"].tracker == "pf"
     assert envs["default-pf"].tracker == "pf" and envs["default-pf"].candidates == default.candidates
     assert envs["default-H20"].candidates.decision_steps == 20
-    assert envs["default+cover"] == _candidates(default, generator="cover", max_candidates=15)
+    assert envs["default+cover"] == _candidates(prices, generator="cover", max_candidates=15)
+    assert envs["default+wait"] == _candidates(prices, wait=True)
     assert envs["default+exposed6"] == _reward(default, w_exposed=6.0, w_collision=15.0)
-    assert envs["default+3step"] == envs["default+target2000"] == default  # training options: same pipeline
+    assert envs["default+3step"] == envs["default+target2000"] == prices  # training options: same pipeline
     exposure = envs["default-exposure"]
     assert (default.candidates.features, exposure.candidates.features) == ("imagined", "exposure")
-    assert _candidates(exposure, features="imagined") == default, "only the feature schema differs"
+    assert _candidates(exposure, features="imagined") == prices, "only the feature schema differs"
     lookahead = envs["default-imagined"]
-    assert lookahead.candidates.features == "lookahead" and _candidates(lookahead, features="imagined") == default
+    assert lookahead.candidates.features == "lookahead" and _candidates(lookahead, features="imagined") == prices
     drift = envs["default-exposure+drift-features"]
     assert drift.candidates.feature_heading_spread == drift.hiding.heading_spread == (-1.0, 0.0, 1.0)
     assert _candidates(drift, feature_heading_spread=()) == exposure, "only the features' prediction differs"
@@ -45,11 +52,11 @@ def test_rows_change_one_thing_each_against_their_anchor():
 
 
 def test_a_checkpoint_recorded_before_heading_hypotheses_belongs_to_the_constant_velocity_rows(tmp_path):
-    record = pipeline_record(exposure_features(EnvConfig()))
+    record = pipeline_record(exposure_features(paper_prices(EnvConfig())))
     record["hiding"] = {k: v for k, v in record["hiding"].items() if k != "heading_spread"} | {"w_exposure": 12.0}
     old = tmp_path / "old.pt"
     save_checkpoint(old, {"dqn": {}, "pipeline": record})
-    _check_pipeline("default-cv", str(old), constant_velocity(EnvConfig()))
+    _check_pipeline("default-cv", str(old), constant_velocity(paper_prices(EnvConfig())))
     with pytest.raises(ConfigError, match="another pipeline"):
         _check_pipeline("default", str(old), EnvConfig())
 

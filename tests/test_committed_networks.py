@@ -11,7 +11,7 @@ import pytest
 from actors.policies import make_policy
 from actors.rollout import run_episode
 from common.checkpoint import load_checkpoint
-from common.config import DemoConfig, EnvConfig, WorldConfig, to_dict
+from common.config import PAPER_PRICES, DemoConfig, EnvConfig, WorldConfig, to_dict
 from common.model import DTQN
 from common.networks import load_dtqn
 from common.pipeline import env_from_record, settings_read
@@ -23,27 +23,28 @@ def k1(env: EnvConfig) -> EnvConfig:
     return dataclasses.replace(env, candidates=dataclasses.replace(env.candidates, history=1))
 
 
-def exposure_priced(env: EnvConfig, w_exposed: float, w_collision: float) -> EnvConfig:
-    reward = dataclasses.replace(env.reward, w_exposed=w_exposed, w_collision=w_collision)
-    return dataclasses.replace(env, reward=reward)
+def paper_priced(env: EnvConfig) -> EnvConfig:
+    """The paper's prices of a seen step and a contact, the default's before it priced a seen step 30."""
+    return dataclasses.replace(env, reward=dataclasses.replace(env.reward, **PAPER_PRICES))
 
 
 def lookahead(env: EnvConfig) -> EnvConfig:
     return dataclasses.replace(env, candidates=dataclasses.replace(env.candidates, features="lookahead"))
 
 
-DEFAULT = "haven-im-rdemo10-seed0.pt"
+DEFAULT = "haven-im-rdemo-r30-seed0.pt"
 """The default's network: the README's first row, trained by the quick start's defaults."""
 
 # name: (method, the pipeline it was trained in)
 CLAIMS = {
-    "haven-im-seed0.pt": ("haven", EnvConfig()),
-    "haven-im-rdemo10-seed0.pt": ("haven", EnvConfig()),
-    "haven-im-rdemo-r30-seed0.pt": ("haven", exposure_priced(EnvConfig(), 30.0, 15.0)),
-    "haven-k1-im-seed0.pt": ("haven-k1", k1(EnvConfig())),
-    "haven-k1-im-rdemo10-seed0.pt": ("haven-k1", k1(EnvConfig())),
-    "haven-la-seed0.pt": ("haven", lookahead(EnvConfig())),
-    "haven-k1-la-seed0.pt": ("haven-k1", k1(lookahead(EnvConfig()))),
+    "haven-im-rdemo-r30-seed0.pt": ("haven", EnvConfig()),
+    "haven-k1-im-rdemo-r30-seed0.pt": ("haven-k1", k1(EnvConfig())),
+    "haven-im-seed0.pt": ("haven", paper_priced(EnvConfig())),
+    "haven-im-rdemo10-seed0.pt": ("haven", paper_priced(EnvConfig())),
+    "haven-k1-im-seed0.pt": ("haven-k1", k1(paper_priced(EnvConfig()))),
+    "haven-k1-im-rdemo10-seed0.pt": ("haven-k1", k1(paper_priced(EnvConfig()))),
+    "haven-la-seed0.pt": ("haven", lookahead(paper_priced(EnvConfig()))),
+    "haven-k1-la-seed0.pt": ("haven-k1", k1(lookahead(paper_priced(EnvConfig())))),
 }
 
 

@@ -532,6 +532,12 @@ def test_paper_configuration_is_sections_two_and_three():
     assert (paper.candidates.generator, paper.candidates.features) == ("paper", "paper")
     assert (paper.candidates.max_candidates, paper.candidates.decision_steps) == (9, 20)
     assert paper.reward.shaping == "paper" and paper.tracker == "pf"
+    # The paper's prices of a seen step and a contact, whatever the default's or a command line's.
+    assert (paper.reward.w_exposed, paper.reward.w_collision) == (2.0, 5.0) != (30.0, 15.0) == (
+        EnvConfig().reward.w_exposed, EnvConfig().reward.w_collision
+    )
+    priced = dataclasses.replace(EnvConfig(), reward=dataclasses.replace(EnvConfig().reward, w_exposed=9.0))
+    assert method_env("haven-paper", priced).reward == paper.reward
     obs, _ = HavenNavEnv(paper).reset(options={"map_seed": 0, "episode_seed": 0})
     assert obs["obs"].shape == (9, 3, 16)
     obs, _ = HavenNavEnv().reset(options={"map_seed": 0, "episode_seed": 0})
