@@ -8,10 +8,11 @@ from pathlib import Path
 
 import pytest
 
+from actors.ablation import paper_prices
 from actors.policies import make_policy
 from actors.rollout import run_episode
 from common.checkpoint import load_checkpoint
-from common.config import PAPER_PRICES, DemoConfig, EnvConfig, WorldConfig, to_dict
+from common.config import DemoConfig, EnvConfig, WorldConfig, to_dict
 from common.model import DTQN
 from common.networks import load_dtqn
 from common.pipeline import env_from_record, settings_read
@@ -21,11 +22,6 @@ NETWORKS = Path(__file__).resolve().parents[1] / "docs" / "results" / "networks"
 
 def k1(env: EnvConfig) -> EnvConfig:
     return dataclasses.replace(env, candidates=dataclasses.replace(env.candidates, history=1))
-
-
-def paper_priced(env: EnvConfig) -> EnvConfig:
-    """The paper's prices of a seen step and a contact, the default's before it priced a seen step 30."""
-    return dataclasses.replace(env, reward=dataclasses.replace(env.reward, **PAPER_PRICES))
 
 
 def lookahead(env: EnvConfig) -> EnvConfig:
@@ -39,12 +35,12 @@ DEFAULT = "haven-im-rdemo-r30-seed0.pt"
 CLAIMS = {
     "haven-im-rdemo-r30-seed0.pt": ("haven", EnvConfig()),
     "haven-k1-im-rdemo-r30-seed0.pt": ("haven-k1", k1(EnvConfig())),
-    "haven-im-seed0.pt": ("haven", paper_priced(EnvConfig())),
-    "haven-im-rdemo10-seed0.pt": ("haven", paper_priced(EnvConfig())),
-    "haven-k1-im-seed0.pt": ("haven-k1", k1(paper_priced(EnvConfig()))),
-    "haven-k1-im-rdemo10-seed0.pt": ("haven-k1", k1(paper_priced(EnvConfig()))),
-    "haven-la-seed0.pt": ("haven", lookahead(paper_priced(EnvConfig()))),
-    "haven-k1-la-seed0.pt": ("haven-k1", k1(lookahead(paper_priced(EnvConfig())))),
+    "haven-im-seed0.pt": ("haven", paper_prices(EnvConfig())),
+    "haven-im-rdemo10-seed0.pt": ("haven", paper_prices(EnvConfig())),
+    "haven-k1-im-seed0.pt": ("haven-k1", k1(paper_prices(EnvConfig()))),
+    "haven-k1-im-rdemo10-seed0.pt": ("haven-k1", k1(paper_prices(EnvConfig()))),
+    "haven-la-seed0.pt": ("haven", lookahead(paper_prices(EnvConfig()))),
+    "haven-k1-la-seed0.pt": ("haven-k1", k1(lookahead(paper_prices(EnvConfig())))),
 }
 
 
