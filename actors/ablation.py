@@ -73,6 +73,12 @@ def constant_velocity(env: EnvConfig) -> EnvConfig:
 
 
 COVER = {"generator": "cover", "max_candidates": 15}
+def default_cv(env: EnvConfig) -> EnvConfig:
+    """Row default-cv, the anchor of the default-cv* rows: the constant-velocity default at the paper's prices,
+    which its networks were trained at."""
+    return constant_velocity(paper_prices(env))
+
+
 ROWS: tuple[tuple[str, str, Callable[[EnvConfig], EnvConfig], str], ...] = (
     ("paper", "the paper's configuration (SPEC sections 2-3)", paper_env, "haven-paper"),
     ("paper+hiding", "paper, with the hiding tracker", lambda e: dataclasses.replace(paper_env(e), tracker="hiding"), ""),
@@ -90,12 +96,12 @@ ROWS: tuple[tuple[str, str, Callable[[EnvConfig], EnvConfig], str], ...] = (
     ("default+3step", "default-prices, trained with 3-step returns (--actor.n-step 3)", paper_prices, "haven"),
     ("default+target2000", "default-prices, trained with the target network copied every 2,000 updates instead of 500 (--dqn.target-period 2000)", paper_prices, "haven"),
     ("default-exposure+drift-features", "default-exposure, with path_seen and stay_seen predicted along the tracker's heading hypotheses (feature_heading_spread -1 0 1)", lambda e: _candidates(exposure_features(paper_prices(e)), feature_heading_spread=(-1.0, 0.0, 1.0)), "haven"),
-    ("default-cv", "default-prices, the hiding tracker at constant velocity (no heading hypotheses, exposure weight 12, the exposure features: an earlier default)", lambda e: constant_velocity(paper_prices(e)), "haven"),
-    ("default-cv-H20", "default-cv, with H = 20", lambda e: _candidates(constant_velocity(paper_prices(e)), decision_steps=20), ""),
-    ("default-cv+cover", "default-cv, with the cover candidates (C = 15)", lambda e: _candidates(constant_velocity(paper_prices(e)), **COVER), "haven"),
+    ("default-cv", "default-prices, the hiding tracker at constant velocity (no heading hypotheses, exposure weight 12, the exposure features: an earlier default)", default_cv, "haven"),
+    ("default-cv-H20", "default-cv, with H = 20", lambda e: _candidates(default_cv(e), decision_steps=20), ""),
+    ("default-cv+cover", "default-cv, with the cover candidates (C = 15)", lambda e: _candidates(default_cv(e), **COVER), "haven"),
     ("default-cv+exposed6", "default-cv, exposure and contact penalties x3 of the paper's (w_exposed 6, w_collision 15)", lambda e: _reward(constant_velocity(e), w_exposed=6.0, w_collision=15.0), "haven"),
-    ("default-cv+3step", "default-cv, trained with 3-step returns (--actor.n-step 3)", lambda e: constant_velocity(paper_prices(e)), "haven"),
-    ("default-cv+dqfd", "default-cv, trained with oracle demonstrations (DQfD, --demos.path)", lambda e: constant_velocity(paper_prices(e)), "haven"),
+    ("default-cv+3step", "default-cv, trained with 3-step returns (--actor.n-step 3)", default_cv, "haven"),
+    ("default-cv+dqfd", "default-cv, trained with oracle demonstrations (DQfD, --demos.path)", default_cv, "haven"),
 )  # fmt: skip
 """(directory, description, the row's env from the default one, the trained method of that pipeline)."""
 
