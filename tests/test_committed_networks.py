@@ -28,11 +28,12 @@ def lookahead(env: EnvConfig) -> EnvConfig:
     return dataclasses.replace(env, candidates=dataclasses.replace(env.candidates, features="lookahead"))
 
 
-DEFAULT = "haven-im-rdemo-r30-seed0.pt"
-"""The default's network: the README's first row, trained by the quick start's defaults."""
+DEFAULT = "haven-im-rdemo-r30-seed0-2009ep.pt"
+"""The default's network: the README's first row, trained by the quick start as written."""
 
 # name: (method, the pipeline it was trained in)
 CLAIMS = {
+    "haven-im-rdemo-r30-seed0-2009ep.pt": ("haven", EnvConfig()),
     "haven-im-rdemo-r30-seed0.pt": ("haven", EnvConfig()),
     "haven-k1-im-rdemo-r30-seed0.pt": ("haven-k1", k1(EnvConfig())),
     "haven-im-seed0.pt": ("haven", paper_prices(EnvConfig())),
