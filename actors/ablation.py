@@ -73,6 +73,8 @@ def constant_velocity(env: EnvConfig) -> EnvConfig:
 
 
 COVER = {"generator": "cover", "max_candidates": 15}
+
+
 def default_cv(env: EnvConfig) -> EnvConfig:
     """Row default-cv, the anchor of the default-cv* rows: the constant-velocity default at the paper's prices,
     which its networks were trained at."""
