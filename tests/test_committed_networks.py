@@ -34,6 +34,8 @@ DEFAULT = "haven-im-rdemo-r30-seed0-2009ep.pt"
 # name: (method, the pipeline it was trained in)
 CLAIMS = {
     "haven-im-rdemo-r30-seed0-2009ep.pt": ("haven", EnvConfig()),
+    "haven-im-rdemo-r30-seed1-2113ep.pt": ("haven", EnvConfig()),
+    "haven-im-rdemo-r30-seed2-2248ep.pt": ("haven", EnvConfig()),
     "haven-im-rdemo-r30-seed0.pt": ("haven", EnvConfig()),
     "haven-k1-im-rdemo-r30-seed0.pt": ("haven-k1", k1(EnvConfig())),
     "haven-im-seed0.pt": ("haven", paper_prices(EnvConfig())),
