@@ -29,7 +29,7 @@ import numpy as np
 from actors.evaluate import EvalConfig, MethodSummary, evaluate, method_label, paired_difference, summary_command
 from actors.evaluate.plots import save_figure
 from common.checkpoint import SNAPSHOT_DIR, CheckpointError, load_checkpoint
-from common.config import ConfigError, EnvConfig
+from common.config import ConfigError, EnvConfig, flag
 from common.files import atomic_write_text
 from common.pipeline import env_from_record
 from common.runinfo import git_revision
@@ -162,7 +162,7 @@ def command(cfg: CurveConfig) -> str:
     for field in dataclasses.fields(CurveConfig):
         value = getattr(cfg, field.name)
         if field.name == "run_dir" or value != getattr(default, field.name):
-            words.append(f"--{field.name.replace('_', '-')}")
+            words.append(flag(field.name))
             words += [str(v) for v in value] if isinstance(value, tuple) else [str(value)]
     return " ".join(words)
 

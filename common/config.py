@@ -877,7 +877,8 @@ _FIELD_RULES: dict[type, dict[str, Any]] = {
 """Per field: a check returning what is wrong with a value, or None."""
 
 
-def _flag(path: str) -> str:
+def flag(path: str) -> str:
+    """The command-line flag of a config field's dotted path, e.g. `env.max_steps` -> `--env.max-steps`."""
     return "--" + path.replace("_", "-")
 
 
@@ -937,7 +938,7 @@ def validate(cfg: Any) -> None:
             if dataclasses.is_dataclass(value):
                 walk(value, f"{prefix}{field.name}.")
             elif field.name in rules and (problem := rules[field.name](value)):
-                raise ConfigError(f"{_flag(prefix + field.name)} {problem}, got {value!r}")
+                raise ConfigError(f"{flag(prefix + field.name)} {problem}, got {value!r}")
 
     walk(cfg, "")
     problem = _RUN_RULES[type(cfg)](cfg) if type(cfg) in _RUN_RULES else None
